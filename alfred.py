@@ -915,11 +915,11 @@ def main(argv=None):
         print(f"{len(records)} episodes ({args.split}, seed {args.seed}) written to {args.out}")
         return
     if args.command == "export-slots":
-        import tasks
+        import instructions
         opener = gzip.open if args.path.endswith(".gz") else open
         with opener(args.path, "rt") as f:
             records = [json.loads(line) for line in f if line.strip()]
-        counts = tasks.export_slots(records, args.out, args.split, with_task_desc=args.with_task_desc)
+        counts = instructions.export_slots(records, args.out, args.split, with_task_desc=args.with_task_desc)
         print(", ".join(f"{k}: {v} sentences" for k, v in sorted(counts.items())) + f" written under {args.out}")
         return
     episodes, skipped = load_episodes(args.path)

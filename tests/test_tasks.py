@@ -1,4 +1,4 @@
-"""tasks.py and planner.py: A* against breadth-first search on small grids, every task type generates
+"""tasks.py, instructions.py and planner.py: A* against breadth-first search on small grids, every task type generates
 and its expert replays to success through alfred.EpisodeEnv, records restore to the state they were
 generated in, labelled sentences align word for word, the same seed gives the same bytes, slot labels
 of hand-checked sentences, and the JointBERT export."""
@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 import alfred
+import instructions
 import planner
 import tasks
 
@@ -144,14 +145,14 @@ def test_same_seed_same_bytes(tmp_path):
 # Language
 def test_labelled_sentences_align(generated):
     records = list(generated.values())
-    for words, slots, intent in tasks.labelled_sentences(records, with_task_desc=True):
+    for words, slots, intent in instructions.labelled_sentences(records, with_task_desc=True):
         assert len(words) == len(slots) and all(words)
-        assert set(slots) <= set(tasks.SLOT_LABELS)
+        assert set(slots) <= set(instructions.SLOT_LABELS)
         assert intent in ("navigation", "n_navigation")
 
 
 def labels(template, **slots):
-    return [label for _, label in tasks.words(template, **slots)]
+    return [label for _, label in instructions.words(template, **slots)]
 
 
 def test_hand_checked_slot_labels():
@@ -160,7 +161,7 @@ def test_hand_checked_slot_labels():
         ["action_navi", "action_desc", "O", "action_navi", "O", "O", "target_obj"]
     # "pick up the tomato from the island" as MoViLan labels it
     rng = random.Random(0)
-    phrase = tasks.words("pick/n up/d the {o} from/rr the {r}", o=tasks.name(rng, "Tomato", "target_obj"),
+    phrase = instructions.words("pick/n up/d the {o} from/rr the {r}", o=instructions.name(rng, "Tomato", "target_obj"),
                          r=[("island", "refinement_obj")])
     assert [l for _, l in phrase] == ["action_n_navi", "action_desc", "O", "target_obj", "refinement_rel", "O",
                                       "refinement_obj"]
@@ -169,7 +170,7 @@ def test_hand_checked_slot_labels():
             "start": ((0, 0), 0, 30), "end": ((-5, 0), 0, 30), "centre": __import__("numpy").array([-1.5, 0.9, 0.5])}
     full = 0
     for seed in range(20):
-        out = tasks.goto_sentence(random.Random(seed), note)
+        out = instructions.goto_sentence(random.Random(seed), note)
         words = [w for w, _ in out]
         full += "left" in words and "right" in words           # the rest omit the last turn, as people do
         for j, (w, l) in enumerate(out):  # a turn's side is action_desc, "on your left" is agent_dir
@@ -177,16 +178,16 @@ def test_hand_checked_slot_labels():
                 assert l == ("agent_dir" if out[j - 1][0] == "your" else "action_desc")
         assert {"target_obj", "action_navi"} <= {l for _, l in out}
     assert full >= 14
-    assert tasks.path_segments(["RotateRight", "RotateRight", "MoveAhead", "MoveAhead"]) == [("turn", "around"), ("walk", 2)]
+    assert instructions.path_segments(["RotateRight", "RotateRight", "MoveAhead", "MoveAhead"]) == [("turn", "around"), ("walk", 2)]
     # a manipulation sentence
-    text, slots = tasks.surface(random.Random(1), tasks.put_sentence(random.Random(1), {"object": "Mug", "to": "Fridge",
+    text, slots = instructions.surface(random.Random(1), instructions.put_sentence(random.Random(1), {"object": "Mug", "to": "Fridge",
                                                                                           "opened": False}))
     assert len(text.split()) == len(slots)
     assert slots[0] == "action_n_navi" and "refinement_obj" in slots and "target_obj" in slots
 
 
 def test_export_layout(generated, tmp_path):
-    counts = tasks.export_slots(list(generated.values()), tmp_path, split="train")
+    counts = instructions.export_slots(list(generated.values()), tmp_path, split="train")
     lines = [(tmp_path / "train" / f).read_text().splitlines() for f in ("seq.in", "seq.out", "label")]
     assert len(lines[0]) == len(lines[1]) == len(lines[2]) == counts["train"] > 0
     assert all(len(a.split()) == len(b.split()) for a, b in zip(lines[0], lines[1]))
@@ -194,5 +195,5 @@ def test_export_layout(generated, tmp_path):
 
 
 def test_stats_lines(generated):
-    lines = tasks.compare(list(generated.values()), list(generated.values()), top=20)
+    lines = instructions.compare(list(generated.values()), list(generated.values()), top=20)
     assert any("top-20" in line and "100.0%" in line for line in lines)
