@@ -6,6 +6,7 @@ Every run writes a self-describing checkpoint {"model", "config", "step", "metri
 atomically (temporary file + os.replace).
 """
 import argparse
+import difflib
 import math
 import os
 import sys
@@ -49,6 +50,18 @@ def save_atomic(obj: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def repair_labels(unknown: set[str], labels: list[str]) -> dict[str, str]:
+    """Misspelt label -> the one known label it is closest to (difflib ratio >= 0.85, e.g.
+    'refinemet_rel' -> 'refinement_rel'); a label near none, or near two, stays unknown."""
+    out = {}
+    for s in unknown:
+        close = difflib.get_close_matches(s, labels, n=2, cutoff=0.85)
+        if len(close) == 1 or (len(close) == 2 and difflib.SequenceMatcher(None, s, close[0]).ratio()
+                                > difflib.SequenceMatcher(None, s, close[1]).ratio() + 0.05):
+            out[s] = close[0]
+    return out
+
+
 def label_ids(examples: list[SlotExample], cfg: JointBertConfig, name: str
               ) -> tuple[list[SlotExample], torch.Tensor, list[list[int]]]:
     """Intent ids (N,) and slot ids per word; unknown slot labels become -100 (no loss).
@@ -59,11 +72,18 @@ def label_ids(examples: list[SlotExample], cfg: JointBertConfig, name: str
     intents = {label: i for i, label in enumerate(cfg.intent_labels)}
     slots = {label: i for i, label in enumerate(cfg.slot_labels)}
     kept = [ex for ex in examples if ex.intent in intents]
-    unknown = sorted({s for ex in kept for s in ex.slots if s not in slots})
     notes = []
     if len(kept) < len(examples):
         notes.append(f"dropped {len(examples) - len(kept)} sentences whose intent is not one of "
                      f"{cfg.intent_labels}")
+    repairs = repair_labels({s for ex in kept for s in ex.slots if s not in slots}, cfg.slot_labels)
+    if repairs:
+        slots.update({typo: slots[label] for typo, label in repairs.items()})
+        n = sum(s in repairs for ex in kept for s in ex.slots)
+        notes.append(f"read {n} misspelt slot labels as the label they are one typo away from ("
+                     + ", ".join(f"{a}->{b}" for a, b in sorted(repairs.items())[:4])
+                     + (", ..." if len(repairs) > 4 else "") + ")")
+    unknown = sorted({s for ex in kept for s in ex.slots if s not in slots})
     if unknown:
         n = sum(s not in slots for ex in kept for s in ex.slots)
         notes.append(f"left {n} words with a label outside the {len(slots)} slots out of the "

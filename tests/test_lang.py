@@ -231,6 +231,25 @@ def test_reader_copes_with_quirks(tmp_path, capsys):
     assert "3 extra blank lines at the end of label" in out and "trailing spaces" in out
 
 
+def test_misspelt_labels_are_repaired_or_left_out(capsys):
+    from train import label_ids, repair_labels
+    labels = list(models.MOVILAN_SLOTS)
+    assert repair_labels({"refinemet_rel", "trget_obj", "action", "zzz"}, labels) == {
+        "refinemet_rel": "refinement_rel", "trget_obj": "target_obj"}   # 'action': too far from both action_*
+    cfg = JointBertConfig()
+    ex = [models_example(["pick", "the", "mug"], ["action_n_navi", "O", "trget_obj"]),
+          models_example(["go", "there"], ["action", "O"])]
+    _, _, slot_ids = label_ids(ex, cfg, "train")
+    assert slot_ids[0][2] == cfg.slot_labels.index("target_obj") and slot_ids[1][0] == -100
+    out = capsys.readouterr().out
+    assert "trget_obj->target_obj" in out and "left 1 words" in out
+
+
+def models_example(words, slots, intent="n_navigation"):
+    from eval import SlotExample
+    return SlotExample(words, slots, intent)
+
+
 @pytest.fixture(scope="module")
 def tiny_parser():
     vocab = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "turn", "left", "the", "mug", "go", "##es", ".", "!"]
