@@ -86,7 +86,7 @@ def label_ids(examples: list[SlotExample], cfg: JointBertConfig, name: str
     unknown = sorted({s for ex in kept for s in ex.slots if s not in slots})
     if unknown:
         n = sum(s not in slots for ex in kept for s in ex.slots)
-        notes.append(f"left {n} words with a label outside the {len(slots)} slots out of the "
+        notes.append(f"left {n} words with a label outside the {len(cfg.slot_labels)} slots out of the "
                      f"slot loss ({', '.join(unknown[:4])}{', ...' if len(unknown) > 4 else ''})")
     if notes:
         print(f"{name}: " + "; ".join(notes))
