@@ -2,6 +2,7 @@
 
     python bench.py sim        # renderer frames/s, Controller ms/step, sim process memory
     python bench.py alfred     # generated episodes/min, expert replay episodes/min
+    python bench.py lang       # parse ms/sentence (one thread), JointBERT training step s (batch 32)
 
 Pin to one core for the per-core figures: `taskset -c 0 python bench.py sim`.
 """
@@ -99,14 +100,69 @@ def bench_alfred(n=42):
     print(f"replay_episodes_{source}: {60 * len(episodes) / (time.perf_counter() - t):.0f} episodes/min")
 
 
+# Instructions of the kind the agent parses (written for this benchmark, ALFRED-like).
+LANG_SENTENCES = [
+    "Turn left and walk to the counter to the right of the stove.",
+    "Pick up the red apple on the counter.",
+    "Turn around, go forward two steps, then turn right to face the fridge.",
+    "Open the microwave, put the mug inside and close it.",
+    "Put the knife in the sink to the left of the faucet.",
+    "Walk across the room to the small wooden desk under the window.",
+    "Pick up the yellow pencil next to the laptop on the desk.",
+    "Turn on the lamp.",
+]
+
+
+def bench_lang(ckpt=None, n=40):
+    """Milliseconds to parse one sentence on one thread (the agent parses one sentence per sub-goal),
+    and seconds per JointBERT training step at batch 32 (train.py lang's default)."""
+    import torch
+    import models
+    threads = torch.get_num_threads()   # torch's default, what train.py lang uses
+    torch.set_num_threads(1)
+    if ckpt and Path(ckpt).exists():
+        model, tokenizer = models.load_joint_bert(ckpt)
+    else:  # freshly initialised heads cost the same as trained ones
+        model = models.pretrained_joint_bert(models.JointBertConfig()).eval()
+        tokenizer = models.WordPieceTokenizer.from_file(models.minilm_dir() / "vocab.txt")
+    times = []
+    for i in range(n + 5):
+        t = time.perf_counter()
+        models.parse(model, tokenizer, [LANG_SENTENCES[i % len(LANG_SENTENCES)]])
+        times.append(time.perf_counter() - t)
+    print(f"parse_one_sentence: {1000 * sorted(times[5:])[n // 2]:.1f} ms (median of {n}, 1 thread)")
+    torch.set_num_threads(threads)
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    words = [s.replace(",", "").replace(".", "").split() for s in LANG_SENTENCES] * 4   # 32 sentences
+    batch = models.encode_words(tokenizer, words, model.cfg.max_len)
+    slots = torch.where(batch.word_mask, 0, -100)
+    times = []
+    for _ in range(6):
+        t = time.perf_counter()
+        intent, slot = model(batch.input_ids, batch.attention_mask, batch.word_starts)
+        loss = models.joint_loss(intent, slot, torch.zeros(len(words), dtype=torch.long), slots)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t)
+    step = sorted(times[1:])[2]
+    print(f"lang_train_step: {step:.2f} s per batch of 32 ({torch.get_num_threads()} threads); "
+          f"10 epochs of MoViLan train (290 steps) ~ {290 * step / 60:.1f} min")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description="Speed figures of movilan-pytorch (one line per figure).")
-    parser.add_argument("what", choices=["sim", "alfred"], help="which component to time")
+    parser.add_argument("what", choices=["sim", "alfred", "lang"], help="which component to time")
+    parser.add_argument("--ckpt", default=str(Path(__file__).resolve().parent / "checkpoints" / "lang.pt"),
+                        help="lang: checkpoint to parse with (default: %(default)s; untrained heads if absent)")
     args = parser.parse_args(argv)
     if args.what == "sim":
         bench_sim()
-    else:
+    elif args.what == "alfred":
         bench_alfred()
+    else:
+        bench_lang(args.ckpt)
 
 
 if __name__ == "__main__":
