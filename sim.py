@@ -268,7 +268,19 @@ def box_faces(lo, hi, hollow, ids):
         corners[rows, j, other[:, 0]] = bounds[:, 0, sb]
         corners[rows, j, other[:, 1]] = bounds[:, 1, sc]
     return dict(axis=axis, side=side, plane=plane, id=ids[box], other=other, bounds=bounds,
+                bounds32=float32_bounds(bounds), code=(2 * axis + side).astype(np.int8),
                 corners=corners, hollow=hollow[box], box_lo=lo[box], box_hi=hi[box])
+
+
+def float32_bounds(bounds):
+    """(..., 2) float64 [lo, hi] as float32 [lo', hi'] such that, for any float32 x, lo <= x <= hi
+    exactly when lo' <= x <= hi': lo' is the smallest float32 >= lo, hi' the largest <= hi. The
+    renderer compares its float32 hit points in float32 and gets the float64 comparison's answer."""
+    out = bounds.astype(np.float32)
+    lo, hi = out[..., 0], out[..., 1]
+    lo[:] = np.where(lo < bounds[..., 0], np.nextafter(lo, np.float32(np.inf)), lo)
+    hi[:] = np.where(hi > bounds[..., 1], np.nextafter(hi, np.float32(-np.inf)), hi)
+    return out
 
 
 def face_rects(corners, eye, axes, width, height, focal):
@@ -297,18 +309,24 @@ def face_rects(corners, eye, axes, width, height, focal):
 
 def render(scene, eye, rotation, horizon, camera):
     """Ray-cast the scene's boxes, floor and ceiling. Returns depth (H, W) float32 metres along the
-    camera axis, the index of the drawn entity per pixel (H, W) and the face code per pixel."""
+    camera axis, the index of the drawn entity per pixel (H, W) and the face code per pixel.
+
+    A pixel shows the face with the smallest (depth, number in `sel`), which is what a z-buffer
+    drawing the faces in that order with a strict `<` keeps, so the faces can be drawn in any grouping
+    with the same result to the bit: the large ones one by one on their screen rectangle, the many
+    small ones in one batch (_draw_small), as a small face costs the overhead of its ~15 array
+    operations rather than its pixels."""
     w, h = camera.width, camera.height
     d, inv = world_rays(w, h, camera.fov, float(rotation), float(horizon))
     _, focal = camera_rays(w, h, camera.fov)
     depth = np.full((h, w), FAR, dtype=np.float32)
     index = np.full((h, w), scene.ceiling_index, dtype=np.int32)
-    face = np.full((h, w), 6, dtype=np.int8)
     # Floor and ceiling are planes: one division each over the whole screen.
     for plane_y, idx in ((scene.floor_y, scene.floor_index), (scene.ceiling_y, scene.ceiling_index)):
         t = np.float32(plane_y - eye[1]) * inv[1]
         hit = (t > NEAR) & (t < depth)
-        depth[hit], index[hit] = t[hit], idx
+        np.copyto(depth, t, where=hit)
+        np.copyto(index, idx, where=hit)
     f = scene.faces
     facing = np.where(f["side"] == 0, eye[f["axis"]] < f["plane"], eye[f["axis"]] > f["plane"])
     around = ((eye > f["box_lo"]) & (eye < f["box_hi"])).all(1)   # a box the camera stands in is not drawn
@@ -317,11 +335,16 @@ def render(scene, eye, rotation, horizon, camera):
     keep = (rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])
     sel, rects = sel[keep], rects[keep]
     eye32 = eye.astype(np.float32)
-    for k, (r0, r1, c0, c1) in zip(sel.tolist(), rects.tolist()):
+    t_plane = (f["plane"][sel] - eye[f["axis"][sel]]).astype(np.float32)  # = np.float32(plane - eye) per face
+    drawn = np.full((h, w), -1, dtype=np.int32)  # number (in sel) of the face a pixel shows; -1: a plane
+    large = (rects[:, 1] - rects[:, 0]) * (rects[:, 3] - rects[:, 2]) >= SMALL_FACE_PIXELS
+    for n in np.nonzero(large)[0].tolist():  # in increasing n: the strict `<` keeps the first of equal depths
+        k = sel[n]
+        r0, r1, c0, c1 = rects[n].tolist()
         axis = int(f["axis"][k])
         b, c = f["other"][k]
-        (b_lo, b_hi), (c_lo, c_hi) = f["bounds"][k]
-        t = np.float32(f["plane"][k] - eye[axis]) * inv[axis, r0:r1, c0:c1]
+        (b_lo, b_hi), (c_lo, c_hi) = f["bounds32"][k]
+        t = t_plane[n] * inv[axis, r0:r1, c0:c1]
         pb = t * d[b, r0:r1, c0:c1]
         pb += eye32[b]
         pc = t * d[c, r0:r1, c0:c1]
@@ -329,9 +352,58 @@ def render(scene, eye, rotation, horizon, camera):
         zsub = depth[r0:r1, c0:c1]
         hit = (t > NEAR) & (t < zsub) & (pb >= b_lo) & (pb <= b_hi) & (pc >= c_lo) & (pc <= c_hi)
         np.copyto(zsub, t, where=hit)
-        np.copyto(index[r0:r1, c0:c1], f["id"][k], where=hit)
-        np.copyto(face[r0:r1, c0:c1], 2 * axis + int(f["side"][k]), where=hit)
+        np.copyto(drawn[r0:r1, c0:c1], n, where=hit)
+    small = np.nonzero(~large)[0]
+    if len(small):
+        _draw_small(f, sel[small], small, rects[small], t_plane[small], eye32, d, inv, depth, drawn)
+    # Per-face tables with one more entry, which drawn == -1 (a plane) picks: its face code is 6.
+    face = np.append(f["code"][sel], np.int8(6))[drawn]
+    index = np.where(drawn >= 0, np.append(f["id"][sel], np.int32(0))[drawn], index)
     return depth, index, face
+
+
+SMALL_FACE_PIXELS = 800  # faces covering fewer screen pixels than this are drawn in one batch (speed only)
+
+
+def _draw_small(f, ks, ns, rects, t_plane, eye32, d, inv, depth, drawn):
+    """Draw faces `ks` (numbers `ns` in the frame's face order) at once into `depth` and `drawn`:
+    every pixel of their screen rectangles is one ray-plane test, as in render's loop, and a pixel
+    keeps its smallest (depth, number). Both are packed in one int64 key, depth's float32 bits
+    (monotonic for positive floats) above the number, so np.minimum.at finds each pixel's winner."""
+    h, w = depth.shape
+    hw = h * w
+    rows = (rects[:, 1] - rects[:, 0]).astype(np.int32)
+    cols = (rects[:, 3] - rects[:, 2]).astype(np.int32)
+    seg = np.repeat(np.arange(len(ks), dtype=np.int32), rows)            # one segment per rectangle row
+    first = np.cumsum(rows, dtype=np.int32) - rows
+    seg_row = rects[seg, 0].astype(np.int32) + np.arange(len(seg), dtype=np.int32) - first[seg]
+    seg_len = cols[seg]
+    seg_pix = seg_row * w + rects[seg, 2].astype(np.int32) - (np.cumsum(seg_len, dtype=np.int32) - seg_len)
+    run = np.arange(int(seg_len.sum()), dtype=np.int32)                 # (P,) pixel tests
+    axis, other, bounds = f["axis"][ks], f["other"][ks], f["bounds32"][ks]
+    spread = lambda per_face: np.repeat(per_face[seg], seg_len)         # a per-face value to each test
+    pix = run + np.repeat(seg_pix, seg_len)
+    t = spread(t_plane) * inv.reshape(-1)[pix + spread((axis * hw).astype(np.int32))]
+    pb = t * d.reshape(-1)[pix + spread((other[:, 0] * hw).astype(np.int32))]
+    pb += spread(eye32[other[:, 0]])
+    pc = t * d.reshape(-1)[pix + spread((other[:, 1] * hw).astype(np.int32))]
+    pc += spread(eye32[other[:, 1]])
+    flat = depth.reshape(-1)
+    hit = ((t > NEAR) & (t <= flat[pix]) & (pb >= spread(bounds[:, 0, 0])) & (pb <= spread(bounds[:, 0, 1]))
+           & (pc >= spread(bounds[:, 1, 0])) & (pc <= spread(bounds[:, 1, 1])))
+    pix = pix[hit]
+    if not len(pix):
+        return
+    key = (t[hit].view(np.int32).astype(np.int64) << 32) | (spread(ns.astype(np.int32))[hit] + 1)
+    best = np.full(hw, np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(best, pix, key)
+    touched = np.flatnonzero(best != np.iinfo(np.int64).max)
+    new = best[touched]
+    new_t, new_n = (new >> 32).astype(np.int32).view(np.float32), (new & 0xFFFFFFFF).astype(np.int32) - 1
+    old_t, old_n = flat[touched], drawn.reshape(-1)[touched]
+    win = (new_t < old_t) | ((new_t == old_t) & (new_n < old_n))
+    flat[touched[win]] = new_t[win]
+    drawn.reshape(-1)[touched[win]] = new_n[win]
 
 
 def shade(scene, index, face):
