@@ -121,26 +121,22 @@ def candidate_poses(cells, obj, start, horizon, reach=1.5, eye_height=1.65, idea
     return [(cell, h, tilt) for _, cell, h, tilt in found]
 
 
-def interaction_poses(house, object_id, start, horizon, search_size=80, limit=12, min_pixels=1):
+def interaction_poses(house, object_id, start, horizon, limit=12, min_pixels=1, aim=None, also=()):
     """(pose, meta, index) for poses (cell, heading, horizon) from which `house` (a sim.House) shows `object_id` as visible
-    within reach at its own frame size, cheapest first (a generator). Candidates are screened at a
-    small frame size (`search_size`, fast) and confirmed at the house's size; at most `limit`
-    candidates are screened. When a pose is yielded the house stands there, `meta` and `index` are
-    its frame (see look) and the house's `visible_ids` hold what an interaction from there may touch. `min_pixels`: how many pixels of the object
-    the confirmed frame must show (the agent must be able to point at it with a mask)."""
-    import sim
-    obj = house.object(object_id)
-    k = house.objects.index(obj)
-    full = house.camera
-    small = sim.Camera(search_size, search_size, full.fov)
+    within reach at its own frame size, cheapest first (a generator). At most `limit` candidates
+    (candidate_poses around the object `aim`, default `object_id`) are screened with house.sees, which
+    renders only the part of the frame the object can cover and gives the whole frame's answer; a
+    pose that passes is rendered whole. `also`: objects that must be visible there too. When a pose
+    is yielded the house stands there, `meta` and `index` are its frame (see look) and the house's
+    `visible_ids` hold what an interaction from there may touch. `min_pixels`: how many pixels of the object
+    the frame must show (the agent must be able to point at it with a mask)."""
+    obj = house.object(aim or object_id)
     for cell, heading, tilt in candidate_poses(house.reachable_cells, obj, start, horizon)[:limit]:
         stand(house, cell, heading, tilt)
-        look(house, small)
-        if object_id not in house.visible_ids:
+        if not (house.sees(object_id, min_pixels) and all(house.sees(i) for i in also)):
             continue
-        meta, index = look(house, full)
-        if object_id in house.visible_ids and int((index == k).sum()) >= min_pixels:
-            yield (cell, heading, tilt), meta, index
+        meta, index = look(house)
+        yield (cell, heading, tilt), meta, index
 
 
 def stand(house, cell, heading, horizon):
@@ -152,15 +148,9 @@ def stand(house, cell, heading, horizon):
         sim.carry(house.objects, house.object(house.held), house.hand())
 
 
-def look(house, camera=None):
-    """Render the current pose with `camera` (default: the house's own); returns (THOR metadata,
-    entity index per pixel). The house's visible_ids are set as after a THOR step."""
+def look(house):
+    """Render the current pose; returns (THOR metadata, entity index per pixel). The house's
+    visible_ids are set as after a THOR step."""
     import sim
-    saved = house.camera
-    house.camera = camera or saved
-    try:
-        depth, index, _ = sim.render(house.geometry, house.eye(), house.rotation, house.horizon, house.camera)
-        meta = house.metadata(index, depth)  # no RGB: visibility needs depth and instances only
-    finally:
-        house.camera = saved
-    return meta, index
+    depth, index, _ = sim.render(house.geometry, house.eye(), house.rotation, house.horizon, house.camera)
+    return house.metadata(index, depth), index  # no RGB: visibility needs depth and instances only

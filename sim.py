@@ -307,18 +307,21 @@ def face_rects(corners, eye, axes, width, height, focal):
     return rects.astype(np.int64)
 
 
-def render(scene, eye, rotation, horizon, camera):
+def render(scene, eye, rotation, horizon, camera, window=None):
     """Ray-cast the scene's boxes, floor and ceiling. Returns depth (H, W) float32 metres along the
     camera axis, the index of the drawn entity per pixel (H, W) and the face code per pixel.
+    `window` (row0, row1, col0, col1): render only that part of the frame, the same pixels as there.
 
     A pixel shows the face with the smallest (depth, number in `sel`), which is what a z-buffer
     drawing the faces in that order with a strict `<` keeps, so the faces can be drawn in any grouping
     with the same result to the bit: the large ones one by one on their screen rectangle, the many
     small ones in one batch (_draw_small), as a small face costs the overhead of its ~15 array
     operations rather than its pixels."""
-    w, h = camera.width, camera.height
-    d, inv = world_rays(w, h, camera.fov, float(rotation), float(horizon))
-    _, focal = camera_rays(w, h, camera.fov)
+    d, inv = world_rays(camera.width, camera.height, camera.fov, float(rotation), float(horizon))
+    _, focal = camera_rays(camera.width, camera.height, camera.fov)
+    top, bottom, left, right = window or (0, camera.height, 0, camera.width)
+    d, inv = d[:, top:bottom, left:right], inv[:, top:bottom, left:right]
+    h, w = bottom - top, right - left
     depth = np.full((h, w), FAR, dtype=np.float32)
     index = np.full((h, w), scene.ceiling_index, dtype=np.int32)
     # Floor and ceiling are planes: one division each over the whole screen.
@@ -331,7 +334,8 @@ def render(scene, eye, rotation, horizon, camera):
     facing = np.where(f["side"] == 0, eye[f["axis"]] < f["plane"], eye[f["axis"]] > f["plane"])
     around = ((eye > f["box_lo"]) & (eye < f["box_hi"])).all(1)   # a box the camera stands in is not drawn
     sel = np.nonzero((facing != f["hollow"]) & ~around)[0]
-    rects = face_rects(f["corners"][sel], eye, camera_axes(rotation, horizon), w, h, focal)
+    rects = face_rects(f["corners"][sel], eye, camera_axes(rotation, horizon), camera.width, camera.height, focal)
+    rects = np.concatenate([np.clip(rects[:, :2] - top, 0, h), np.clip(rects[:, 2:] - left, 0, w)], 1)
     keep = (rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])
     sel, rects = sel[keep], rects[keep]
     eye32 = eye.astype(np.float32)
@@ -800,7 +804,8 @@ POROUS_TYPES = {"Chair", "Stool", "Faucet", "ArmChair", "ShelvingUnit", "TowelHo
                 "Knife", "ButterKnife", "Fork", "Spoon", "Spatula", "Ladle", "Pen", "Pencil"}
 
 
-def seen_points(lo, hi, eye, rotation, horizon, camera, depth, index, occluder_box, porous, reach, slack=0.03):
+def seen_points(lo, hi, eye, rotation, horizon, camera, depth, index, occluder_box, porous, reach, slack=0.03,
+                window=None):
     """THOR's visibility points: an object counts as seen when it is within reach (some part of its
     box within `reach` metres of the agent's vertical axis, between the floor and the camera: THOR
     gathers candidates in a capsule of that radius) and its centre or one of its 8 corners (pulled
@@ -808,7 +813,8 @@ def seen_points(lo, hi, eye, rotation, horizon, camera, depth, index, occluder_b
     `slack` metres) that does not itself contain the point: two things cannot fill the same space,
     so such a box is fatter than the mesh it stands for (an open cabinet's neighbour, a sink's rim);
     `porous` entities (a chair's back) hide nothing. Returns a bool per box.
-    occluder_box: (lo, hi) arrays (E, 3) of every entity index (NaN for floor, walls)."""
+    occluder_box: (lo, hi) arrays (E, 3) of every entity index (NaN for floor, walls). `window`: the
+    part of the frame (row0, row1, col0, col1) `depth` and `index` hold; a point outside it is not seen."""
     centre = (lo + hi) / 2
     corners = np.stack([np.where(np.array(m, dtype=bool), hi, lo) for m in np.ndindex(2, 2, 2)], 1)
     points = np.concatenate([centre[:, None], centre[:, None] + 0.9 * (corners - centre[:, None])], 1)  # (N, 9, 3)
@@ -819,13 +825,14 @@ def seen_points(lo, hi, eye, rotation, horizon, camera, depth, index, occluder_b
     with np.errstate(divide="ignore", invalid="ignore"):
         col = np.floor(camera.width / 2.0 + focal * (rel @ right) / z)
         row = np.floor(camera.height / 2.0 - focal * (rel @ up) / z)
-    inside = (z > NEAR) & (col >= 0) & (col < camera.width) & (row >= 0) & (row < camera.height)
+    top, bottom, left, right = window or (0, camera.height, 0, camera.width)
+    inside = (z > NEAR) & (col >= left) & (col < right) & (row >= top) & (row < bottom)
     axis = np.array([eye[0], 0.0, eye[2]])
     nearest = np.clip(axis, lo, hi)                                   # the box's point nearest the axis
     nearest[:, 1] = np.clip(nearest[:, 1], None, eye[1])
     in_reach = np.hypot(nearest[:, 0] - eye[0], nearest[:, 2] - eye[2]) <= reach
     in_reach &= (lo[:, 1] <= eye[1] + reach)
-    r, c = np.where(inside, row, 0).astype(int), np.where(inside, col, 0).astype(int)
+    r, c = np.where(inside, row - top, 0).astype(int), np.where(inside, col - left, 0).astype(int)
     shown = index[r, c]                                                # (N, 9) entity at each point's pixel
     o_lo, o_hi = occluder_box[0][shown], occluder_box[1][shown]
     overlapping = ((points >= o_lo) & (points <= o_hi)).all(-1)       # NaN boxes compare False
@@ -1097,15 +1104,7 @@ class House:
         """THOR's per-agent metadata for the current state; `visible` from the rendered frame."""
         name, success, message, code, result = self._last
         eye = self.eye()
-        n = len(self.objects)
-        limit = visibility_depth(self.camera.width, self.camera.height, self.camera.fov, float(self.rotation),
-                                 float(self.horizon), self.visibility_distance)
-        near = np.bincount(index[depth <= limit], minlength=n + 3)  # pixels of each entity within reach
-        g = self.geometry
-        gap = np.linalg.norm(np.clip(eye, g.drawn_lo, g.drawn_hi) - eye, axis=1)
-        near[g.drawn[gap < 1.5 * NEAR]] += 1  # closer than the near plane (or around the camera): in reach
-        near[g.drawn[seen_points(g.drawn_lo, g.drawn_hi, eye, self.rotation, self.horizon, self.camera, depth,
-                                 index, g.entity_box, g.porous, self.visibility_distance)]] += 1
+        near = self.visibility(index, depth)
         positions = np.array([[o["position"][a] for a in "xyz"] for o in self.objects])
         distance = np.linalg.norm(positions - eye, axis=1).tolist()
         objects = [dict(o, distance=distance[k], visible=bool(near[k] > 0)) for k, o in enumerate(self.objects)]
@@ -1123,6 +1122,49 @@ class House:
             "fov": self.camera.fov, "colors": colors, "thirdPartyCameras": [], "depthFormat": "Meters",
             "sceneBounds": None, "collided": False, "collidedObjects": [],
         }
+
+    def visibility(self, index, depth, window=None, rows=None):
+        """Per entity index, a count that is > 0 when THOR calls it visible in this frame: pixels of it
+        within reach, plus one when the camera is (nearly) in its box, plus one when one of its
+        visibility points is seen (seen_points). `window` and `rows`, for House.sees: the part of the
+        frame `index` and `depth` hold, and which drawn boxes (rows of geometry.drawn) to test."""
+        eye, g = self.eye(), self.geometry
+        top, bottom, left, right = window or (0, self.camera.height, 0, self.camera.width)
+        limit = visibility_depth(self.camera.width, self.camera.height, self.camera.fov, float(self.rotation),
+                                 float(self.horizon), self.visibility_distance)[top:bottom, left:right]
+        near = np.bincount(index[depth <= limit], minlength=len(self.objects) + 3)  # pixels within reach
+        rows = slice(None) if rows is None else rows
+        drawn, lo, hi = g.drawn[rows], g.drawn_lo[rows], g.drawn_hi[rows]
+        gap = np.linalg.norm(np.clip(eye, lo, hi) - eye, axis=1)
+        near[drawn[gap < 1.5 * NEAR]] += 1  # closer than the near plane (or around the camera): in reach
+        near[drawn[seen_points(lo, hi, eye, self.rotation, self.horizon, self.camera, depth, index, g.entity_box,
+                               g.porous, self.visibility_distance, window=window)]] += 1
+        return near
+
+    def sees(self, object_id, min_pixels=1):
+        """Whether a frame from the current pose shows `object_id` visible (as `visible` in metadata)
+        with at least `min_pixels` (>= 1) pixels. Only the part of the frame its box can cover is
+        rendered: its pixels and visibility points all lie there (the floor, drawn as a plane, is
+        rendered whole), so the answer is the whole frame's at a fraction of the cost."""
+        k = next(j for j, o in enumerate(self.objects) if o["objectId"] == object_id)
+        g = self.geometry
+        rows = np.nonzero(g.drawn == k)[0]
+        window = None
+        if len(rows):
+            corners = np.concatenate([g.faces["corners"][g.faces["id"] == k],
+                                      box_faces(g.drawn_lo[rows], g.drawn_hi[rows], np.zeros(len(rows), bool),
+                                                np.full(len(rows), k))["corners"]])
+            _, focal = camera_rays(self.camera.width, self.camera.height, self.camera.fov)
+            rects = face_rects(corners, self.eye(), camera_axes(self.rotation, self.horizon), self.camera.width,
+                               self.camera.height, focal)
+            rects = rects[(rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])]
+            if not len(rects):
+                return False  # off screen: no pixel and no visibility point in the frame
+            window = (int(rects[:, 0].min()), int(rects[:, 1].max()), int(rects[:, 2].min()), int(rects[:, 3].max()))
+        elif k != g.floor_index:
+            return False  # not drawn (picked up, sliced, shut in): no pixel
+        depth, index, _ = render(g, self.eye(), self.rotation, self.horizon, self.camera, window)
+        return int((index == k).sum()) >= min_pixels and self.visibility(index, depth, window, rows)[k] > 0
 
     def render_all(self):
         """(metadata, rgb, depth, segmentation RGBA (H, W, 4)): everything one THOR answer carries."""

@@ -40,7 +40,6 @@ class GeneratorConfig:
     extra_instance_p: float = 0.3  # chance of each further instance (1, then 2, then 3)
     sliced_p: float = 0.3          # share of sliceable-object tasks that slice it (ALFRED: ~25%)
     size: int = 300                # frame size the expert's visibility is checked at (= eval.py --expert)
-    search_size: int = 80          # frame size candidate poses are screened at (speed only)
     poses_tried: int = 12          # candidate poses screened per sub-goal location
     min_pixels: int = 4            # pixels of a target the expert's frame must show
     start_horizon: int = 30        # ALFRED's initial camera horizon
@@ -388,8 +387,8 @@ class Expert:
         k = next(j for j, o in enumerate(house.objects) if o["objectId"] == target_id)
         self.frame()
         stay = target_id in house.visible_ids and int((self.index == k).sum()) >= self.cfg.min_pixels
-        options = planner.interaction_poses(house, target_id, origin[:2], origin[2], self.cfg.search_size,
-                                            self.cfg.poses_tried, self.cfg.min_pixels)
+        options = planner.interaction_poses(house, target_id, origin[:2], origin[2], self.cfg.poses_tried,
+                                            self.cfg.min_pixels)
         for n, (pose, meta, index) in enumerate(_chain([(origin, self.meta, self.index)] if stay else [], options)):
             if not (stay and n == 0):  # otherwise the agent already sees the target: no GotoLocation
                 actions = planner.astar(house.reachable_cells, origin[:2], {pose[:2]})
