@@ -10,6 +10,7 @@ RotateLeft and RotateRight, one unit of cost each (ALFRED's expert counts low-le
 import heapq
 import math
 from collections import deque
+from functools import lru_cache
 
 import numpy as np
 
@@ -70,15 +71,44 @@ def _unwind(came_from, state):
 
 
 def path_costs(cells, start):
-    """The number of actions from `start` to every reachable state (breadth-first search)."""
-    cost, queue = {start: 0}, deque([start])
+    """The number of actions from `start` to every reachable state (breadth-first search over the
+    states as integers, 4 * cell number + heading number, with their successors listed once per room)."""
+    order, successor = _state_graph(frozenset(cells))
+    number = {cell: n for n, cell in enumerate(order)}
+    if start[0] not in number:  # off the grid: search the (cell, heading) states themselves
+        cost, queue = {start: 0}, deque([start])
+        while queue:
+            state = queue.popleft()
+            for _, nxt in successors(cells, state):
+                if nxt not in cost:
+                    cost[nxt] = cost[state] + 1
+                    queue.append(nxt)
+        return cost
+    first = 4 * number[start[0]] + start[1] // 90
+    cost = [-1] * len(successor)
+    cost[first], queue = 0, deque([first])
     while queue:
-        state = queue.popleft()
-        for _, nxt in successors(cells, state):
-            if nxt not in cost:
-                cost[nxt] = cost[state] + 1
-                queue.append(nxt)
-    return cost
+        s = queue.popleft()
+        for t in successor[s]:
+            if t >= 0 and cost[t] < 0:
+                cost[t] = cost[s] + 1
+                queue.append(t)
+    return {(order[s // 4], 90 * (s % 4)): c for s, c in enumerate(cost) if c >= 0}
+
+
+@lru_cache(maxsize=8)
+def _state_graph(cells):
+    """The cells in order and, per state 4 * cell number + heading / 90, its RotateLeft, RotateRight
+    and MoveAhead successor (-1: no reachable cell ahead)."""
+    order = sorted(cells)
+    number = {cell: n for n, cell in enumerate(order)}
+    successor = []
+    for n, (i, k) in enumerate(order):
+        for j in range(4):
+            di, dk = HEADING_STEP[90 * j]
+            ahead = number.get((i + di, k + dk), -1)
+            successor.append((4 * n + (j - 1) % 4, 4 * n + (j + 1) % 4, 4 * ahead + j if ahead >= 0 else -1))
+    return order, successor
 
 
 def horizon_actions(current, target):
@@ -121,19 +151,21 @@ def candidate_poses(cells, obj, start, horizon, reach=1.5, eye_height=1.65, idea
     return [(cell, h, tilt) for _, cell, h, tilt in found]
 
 
-def interaction_poses(house, object_id, start, horizon, limit=12, min_pixels=1, aim=None, also=()):
+def interaction_poses(house, object_id, start, horizon, limit=12, min_pixels=1, aim=None, also=(), accept=None):
     """(pose, meta, index) for poses (cell, heading, horizon) from which `house` (a sim.House) shows `object_id` as visible
     within reach at its own frame size, cheapest first (a generator). At most `limit` candidates
     (candidate_poses around the object `aim`, default `object_id`) are screened with house.sees, which
     renders only the part of the frame the object can cover and gives the whole frame's answer; a
-    pose that passes is rendered whole. `also`: objects that must be visible there too. When a pose
+    pose that passes is rendered whole. `also`: objects that must be visible there too; `accept`: a
+    test of the house standing at the pose, tried first (what the plan needs later from there). When a pose
     is yielded the house stands there, `meta` and `index` are its frame (see look) and the house's
     `visible_ids` hold what an interaction from there may touch. `min_pixels`: how many pixels of the object
     the frame must show (the agent must be able to point at it with a mask)."""
     obj = house.object(aim or object_id)
     for cell, heading, tilt in candidate_poses(house.reachable_cells, obj, start, horizon)[:limit]:
         stand(house, cell, heading, tilt)
-        if not (house.sees(object_id, min_pixels) and all(house.sees(i) for i in also)):
+        if not ((accept is None or accept(house)) and house.sees(object_id, min_pixels)
+                and all(house.sees(i, 0) for i in also)):
             continue
         meta, index = look(house)
         yield (cell, heading, tilt), meta, index

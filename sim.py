@@ -1143,9 +1143,9 @@ class House:
 
     def sees(self, object_id, min_pixels=1):
         """Whether a frame from the current pose shows `object_id` visible (as `visible` in metadata)
-        with at least `min_pixels` (>= 1) pixels. Only the part of the frame its box can cover is
-        rendered: its pixels and visibility points all lie there (the floor, drawn as a plane, is
-        rendered whole), so the answer is the whole frame's at a fraction of the cost."""
+        with at least `min_pixels` pixels. Only the part of the frame its box can cover is rendered:
+        its pixels and visibility points all lie there (the floor, drawn as a plane, is rendered whole;
+        an object off screen, one pixel), so the answer is the whole frame's at a fraction of the cost."""
         k = next(j for j, o in enumerate(self.objects) if o["objectId"] == object_id)
         g = self.geometry
         rows = np.nonzero(g.drawn == k)[0]
@@ -1158,9 +1158,10 @@ class House:
             rects = face_rects(corners, self.eye(), camera_axes(self.rotation, self.horizon), self.camera.width,
                                self.camera.height, focal)
             rects = rects[(rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])]
-            if not len(rects):
-                return False  # off screen: no pixel and no visibility point in the frame
-            window = (int(rects[:, 0].min()), int(rects[:, 1].max()), int(rects[:, 2].min()), int(rects[:, 3].max()))
+            if not len(rects):  # off screen: only standing (nearly) in its box makes it visible
+                window = (0, 1, 0, 1)
+            else:
+                window = (int(rects[:, 0].min()), int(rects[:, 1].max()), int(rects[:, 2].min()), int(rects[:, 3].max()))
         elif k != g.floor_index:
             return False  # not drawn (picked up, sliced, shut in): no pixel
         depth, index, _ = render(g, self.eye(), self.rotation, self.horizon, self.camera, window)

@@ -41,6 +41,7 @@ class GeneratorConfig:
     sliced_p: float = 0.3          # share of sliceable-object tasks that slice it (ALFRED: ~25%)
     size: int = 300                # frame size the expert's visibility is checked at (= eval.py --expert)
     poses_tried: int = 12          # candidate poses screened per sub-goal location
+    plans_tried: int = 4           # poses a sub-goal's interactions are tried from before the sample is dropped
     min_pixels: int = 4            # pixels of a target the expert's frame must show
     start_horizon: int = 30        # ALFRED's initial camera horizon
     annotations: int = 3           # turk_annotations.anns per episode (ALFRED has 3)
@@ -97,7 +98,20 @@ def _spot(rng, template, surface, container):
 
 
 def _overlaps(centre, half, boxes, margin=0.01):
-    return any((np.abs(centre - (b_lo + b_hi) / 2) < half + (b_hi - b_lo) / 2 + margin).all() for b_lo, b_hi in boxes)
+    """Whether a box (centre, half size) overlaps any of `boxes`, a list of (lo, hi)."""
+    if not boxes:
+        return False
+    lo, hi = np.array(boxes).transpose(1, 0, 2)  # (N, 3) each
+    return bool((np.abs(centre - (lo + hi) / 2) < half + (hi - lo) / 2 + margin).all(1).any())
+
+
+@lru_cache(maxsize=None)
+def _options(number, kind):
+    """The receptacles of room `number` that accept `kind` and that its template fits (fixed per room)."""
+    _, static, surfaces, templates = _scene(number)
+    by_id = {o["objectId"]: o for o in static}
+    return [rid for rid in sorted(surfaces) if surfaces[rid]
+            and kind in alfred.RECEPTACLE_OBJECTS[by_id[rid]["objectType"]] and sim.fits(templates[kind], by_id[rid])]
 
 
 def sample_object_poses(rng, number, cfg):
@@ -110,8 +124,7 @@ def sample_object_poses(rng, number, cfg):
     for kind in sorted(templates):
         template = templates[kind]
         name = f"{kind}_{zlib.crc32(kind.encode()):08x}"
-        options = [rid for rid in sorted(surfaces) if surfaces[rid]
-                   and kind in alfred.RECEPTACLE_OBJECTS[by_id[rid]["objectType"]] and sim.fits(template, by_id[rid])]
+        options = _options(number, kind)
         if not options:
             for o in base:
                 if o["objectType"] == kind:
@@ -297,20 +310,19 @@ class Expert:
 
     def snapshot(self):
         h = self.house
+        # The geometry's attributes are replaced, never changed in place, when objects move (refresh)
+        # or are sliced (a new SceneGeometry): a shallow copy keeps what it drew from these objects.
         return (_copy_state(h.objects), h.held, h.position.copy(), h.rotation, h.horizon, len(self.high),
                 len(self.low), len(self.notes), alfred._copy({k: sorted(v) for k, v in vars(self.state).items() if k != "held"}),
-                dict(self.left_open))
+                dict(self.left_open), h.geometry, dict(vars(h.geometry)))
 
     def restore(self, snap):
         h = self.house
-        objects, h.held, position, h.rotation, h.horizon, n_high, n_low, n_notes, sets, left_open = snap
+        objects, h.held, position, h.rotation, h.horizon, n_high, n_low, n_notes, sets, left_open, geometry, drawn = snap
         h.position = position.copy()
-        rebuilt = len(objects) != len(h.objects)
         h.objects[:] = _copy_state(objects)  # the snapshot may be restored again later
-        if rebuilt:
-            h.geometry = sim.SceneGeometry(h.objects, h.reachable, h.scene_name)
-        else:
-            h.geometry.refresh()
+        h.geometry = geometry
+        vars(geometry).update(drawn)  # as refresh() would recompute it from the restored objects
         del self.high[n_high:], self.low[n_low:], self.notes[n_notes:]
         self.state = alfred.TaskState(**{k: set(v) for k, v in sets.items()}, held=h.held)
         self.left_open = dict(left_open)
@@ -377,18 +389,24 @@ class Expert:
         return p["objectId"] if p is not None else object_id
 
     # -- sub-goals -------------------------------------------------------------------------------
-    def goto(self, target_id, plan):
+    def goto(self, target_id, plan, aim=None, also=(), accept=None):
         """GotoLocation to a pose from which `target_id` is visible, then the interaction sub-goals of
         `plan` (callables returning bool) from there. Candidate poses are tried cheapest first; a pose
-        from which a later interaction fails is undone. Staying put is tried first when it works."""
+        from which a later interaction fails is undone. Staying put is tried first when it works.
+        `aim`: the object the poses must be near and face, when not the target (what a closed
+        receptacle hides must be within reach once it is opened); `also`: objects the plan touches
+        from the same pose, which must be visible there too (the faucet of a sink basin); `accept`: a
+        further test of the house at a candidate pose (see reaches_after_put, sees_when_open)."""
         house = self.house
         snap = self.snapshot()
         origin = self.pose()
         k = next(j for j, o in enumerate(house.objects) if o["objectId"] == target_id)
         self.frame()
-        stay = target_id in house.visible_ids and int((self.index == k).sum()) >= self.cfg.min_pixels
+        stay = (target_id in house.visible_ids and int((self.index == k).sum()) >= self.cfg.min_pixels
+                and all(i in house.visible_ids for i in also) and (accept is None or accept(house)))
         options = planner.interaction_poses(house, target_id, origin[:2], origin[2], self.cfg.poses_tried,
-                                            self.cfg.min_pixels)
+                                            self.cfg.min_pixels, aim=aim, also=also, accept=accept)
+        failed = 0
         for n, (pose, meta, index) in enumerate(_chain([(origin, self.meta, self.index)] if stay else [], options)):
             if not (stay and n == 0):  # otherwise the agent already sees the target: no GotoLocation
                 actions = planner.astar(house.reachable_cells, origin[:2], {pose[:2]})
@@ -412,7 +430,44 @@ class Expert:
             if all(step() for step in plan):
                 return True
             self.restore(snap)
+            failed += 1
+            if failed == self.cfg.plans_tried:
+                break  # what failed from this many poses (a flat thing deep in a drawer) rarely works from the next
         return False
+
+    def sees_when_open(self, object_id):
+        """A test for candidate poses: the house would show `object_id` once the closed receptacle
+        hiding it is opened (OpenObject from the pose changes only that receptacle's drawn boxes, so
+        the geometry is opened once and swapped in per pose)."""
+        house, holder = self.house, self.holder(object_id)
+        if holder is None:
+            return None
+        closed = dict(vars(house.geometry))
+        holder["isOpen"], holder["openness"] = True, 1.0
+        house.geometry.refresh()
+        opened = dict(vars(house.geometry))
+        holder["isOpen"], holder["openness"] = False, 0.0
+        vars(house.geometry).update(closed)
+
+        def accept(h):
+            vars(h.geometry).update(opened)
+            try:
+                return h.sees(object_id, self.cfg.min_pixels)
+            finally:
+                vars(h.geometry).update(closed)
+        return accept
+
+    def reaches_after_put(self, receptacle_id):
+        """A test for candidate poses: the held object, put in `receptacle_id` from the pose (at the
+        spot sim.place_spot picks for that view), is within reach to be picked up again."""
+        def accept(h):
+            held, r = h.object(h.held), h.object(receptacle_id)
+            spot = sim.place_spot(h.objects, held, r, h.eye(), h.rotation, h.horizon, h.camera)
+            lo, hi = sim.aabb(held)
+            eye = h.eye()[[0, 2]]
+            nearest = np.clip(eye, (spot - (hi - lo) / 2)[[0, 2]], (spot + (hi - lo) / 2)[[0, 2]])
+            return float(np.hypot(*(nearest - eye))) <= h.visibility_distance
+        return accept
 
     def location_name(self, target):
         """ALFRED's GotoLocation argument: the receptacle an object lies in, else the object."""
@@ -553,7 +608,8 @@ def run_expert(ex, task):
     """Plan and act a Task to its end, ALFRED's sub-goal order per type; False when it fails."""
     obj, go = task.object_id, ex.goto
     if task.sliced:
-        if not go(ex.look_target(task.knife_id), [lambda: ex.pickup(task.knife_id)]):
+        if not go(ex.look_target(task.knife_id), [lambda: ex.pickup(task.knife_id)], aim=task.knife_id,
+                  accept=ex.sees_when_open(task.knife_id)):
             return False
         spot, here = knife_place(ex, obj)
         if spot is None:
@@ -566,19 +622,21 @@ def run_expert(ex, task):
                   and go(visible_piece(ex, obj), [lambda: ex.pickup(visible_piece(ex, obj))])):
             return False
         obj = ex.house.held
-    elif not go(ex.look_target(obj), [lambda: ex.pickup(obj)]):
+    elif not go(ex.look_target(obj), [lambda: ex.pickup(obj)], aim=obj, accept=ex.sees_when_open(obj)):
         return False
     kind = task.task_type
     if kind == "look_at_obj_in_light":
         ok = go(task.toggle_id, [lambda: ex.toggle(task.toggle_id)])
     elif kind == "pick_and_place_with_movable_recep":
-        ok = (go(ex.look_target(task.mrecep_id), [lambda: ex.put(task.mrecep_id), lambda: ex.pickup(task.mrecep_id)])
+        ok = (go(ex.look_target(task.mrecep_id), [lambda: ex.put(task.mrecep_id), lambda: ex.pickup(task.mrecep_id)],
+                 aim=task.mrecep_id, accept=ex.sees_when_open(task.mrecep_id))
               and go(task.parent_id, [lambda: ex.put(task.parent_id)]))
     else:
         if kind in ("pick_clean_then_place_in_recep", "pick_heat_then_place_in_recep", "pick_cool_then_place_in_recep"):
             change = {"pick_clean_then_place_in_recep": "CleanObject", "pick_heat_then_place_in_recep": "HeatObject",
                       "pick_cool_then_place_in_recep": "CoolObject"}[kind]
-            if not go(task.appliance_id, [lambda: ex.change(change, task.appliance_id, task.faucet_id)]):
+            if not go(task.appliance_id, [lambda: ex.change(change, task.appliance_id, task.faucet_id)],
+                      also=(task.faucet_id,) if task.faucet_id else (), accept=ex.reaches_after_put(task.appliance_id)):
                 return False
         ok = go(task.parent_id, [lambda: ex.put(task.parent_id)])
         if ok and kind == "pick_two_obj_and_place":
@@ -586,7 +644,8 @@ def run_expert(ex, task):
             if task.sliced:
                 ok = go(second, [lambda: ex.pickup(second)])
             else:
-                ok = go(ex.look_target(second), [lambda: ex.pickup(second)])
+                ok = go(ex.look_target(second), [lambda: ex.pickup(second)], aim=second,
+                        accept=ex.sees_when_open(second))
             ok = ok and go(task.parent_id, [lambda: ex.put(task.parent_id)])
     if ok:
         ex.end()
