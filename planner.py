@@ -157,15 +157,15 @@ def interaction_poses(house, object_id, start, horizon, limit=12, min_pixels=1, 
     (candidate_poses around the object `aim`, default `object_id`) are screened with house.sees, which
     renders only the part of the frame the object can cover and gives the whole frame's answer; a
     pose that passes is rendered whole. `also`: objects that must be visible there too; `accept`: a
-    test of the house standing at the pose, tried first (what the plan needs later from there). When a pose
+    further test of the house standing at the pose (what the plan needs later from there). When a pose
     is yielded the house stands there, `meta` and `index` are its frame (see look) and the house's
     `visible_ids` hold what an interaction from there may touch. `min_pixels`: how many pixels of the object
     the frame must show (the agent must be able to point at it with a mask)."""
     obj = house.object(aim or object_id)
     for cell, heading, tilt in candidate_poses(house.reachable_cells, obj, start, horizon)[:limit]:
         stand(house, cell, heading, tilt)
-        if not ((accept is None or accept(house)) and house.sees(object_id, min_pixels)
-                and all(house.sees(i, 0) for i in also)):
+        if not (house.sees(object_id, min_pixels) and all(house.sees(i, 0) for i in also)
+                and (accept is None or accept(house))):
             continue
         meta, index = look(house)
         yield (cell, heading, tilt), meta, index
