@@ -268,7 +268,19 @@ def box_faces(lo, hi, hollow, ids):
         corners[rows, j, other[:, 0]] = bounds[:, 0, sb]
         corners[rows, j, other[:, 1]] = bounds[:, 1, sc]
     return dict(axis=axis, side=side, plane=plane, id=ids[box], other=other, bounds=bounds,
+                bounds32=float32_bounds(bounds), code=(2 * axis + side).astype(np.int8),
                 corners=corners, hollow=hollow[box], box_lo=lo[box], box_hi=hi[box])
+
+
+def float32_bounds(bounds):
+    """(..., 2) float64 [lo, hi] as float32 [lo', hi'] such that, for any float32 x, lo <= x <= hi
+    exactly when lo' <= x <= hi': lo' is the smallest float32 >= lo, hi' the largest <= hi. The
+    renderer compares its float32 hit points in float32 and gets the float64 comparison's answer."""
+    out = bounds.astype(np.float32)
+    lo, hi = out[..., 0], out[..., 1]
+    lo[:] = np.where(lo < bounds[..., 0], np.nextafter(lo, np.float32(np.inf)), lo)
+    hi[:] = np.where(hi > bounds[..., 1], np.nextafter(hi, np.float32(-np.inf)), hi)
+    return out
 
 
 def face_rects(corners, eye, axes, width, height, focal):
@@ -295,33 +307,48 @@ def face_rects(corners, eye, axes, width, height, focal):
     return rects.astype(np.int64)
 
 
-def render(scene, eye, rotation, horizon, camera):
+def render(scene, eye, rotation, horizon, camera, window=None):
     """Ray-cast the scene's boxes, floor and ceiling. Returns depth (H, W) float32 metres along the
-    camera axis, the index of the drawn entity per pixel (H, W) and the face code per pixel."""
-    w, h = camera.width, camera.height
-    d, inv = world_rays(w, h, camera.fov, float(rotation), float(horizon))
-    _, focal = camera_rays(w, h, camera.fov)
+    camera axis, the index of the drawn entity per pixel (H, W) and the face code per pixel.
+    `window` (row0, row1, col0, col1): render only that part of the frame, the same pixels as there.
+
+    A pixel shows the face with the smallest (depth, number in `sel`), which is what a z-buffer
+    drawing the faces in that order with a strict `<` keeps, so the faces can be drawn in any grouping
+    with the same result to the bit: the large ones one by one on their screen rectangle, the many
+    small ones in one batch (_draw_small), as a small face costs the overhead of its ~15 array
+    operations rather than its pixels."""
+    d, inv = world_rays(camera.width, camera.height, camera.fov, float(rotation), float(horizon))
+    _, focal = camera_rays(camera.width, camera.height, camera.fov)
+    top, bottom, left, right = window or (0, camera.height, 0, camera.width)
+    d, inv = d[:, top:bottom, left:right], inv[:, top:bottom, left:right]
+    h, w = bottom - top, right - left
     depth = np.full((h, w), FAR, dtype=np.float32)
     index = np.full((h, w), scene.ceiling_index, dtype=np.int32)
-    face = np.full((h, w), 6, dtype=np.int8)
     # Floor and ceiling are planes: one division each over the whole screen.
     for plane_y, idx in ((scene.floor_y, scene.floor_index), (scene.ceiling_y, scene.ceiling_index)):
         t = np.float32(plane_y - eye[1]) * inv[1]
         hit = (t > NEAR) & (t < depth)
-        depth[hit], index[hit] = t[hit], idx
+        np.copyto(depth, t, where=hit)
+        np.copyto(index, idx, where=hit)
     f = scene.faces
     facing = np.where(f["side"] == 0, eye[f["axis"]] < f["plane"], eye[f["axis"]] > f["plane"])
     around = ((eye > f["box_lo"]) & (eye < f["box_hi"])).all(1)   # a box the camera stands in is not drawn
     sel = np.nonzero((facing != f["hollow"]) & ~around)[0]
-    rects = face_rects(f["corners"][sel], eye, camera_axes(rotation, horizon), w, h, focal)
+    rects = face_rects(f["corners"][sel], eye, camera_axes(rotation, horizon), camera.width, camera.height, focal)
+    rects = np.concatenate([np.clip(rects[:, :2] - top, 0, h), np.clip(rects[:, 2:] - left, 0, w)], 1)
     keep = (rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])
     sel, rects = sel[keep], rects[keep]
     eye32 = eye.astype(np.float32)
-    for k, (r0, r1, c0, c1) in zip(sel.tolist(), rects.tolist()):
+    t_plane = (f["plane"][sel] - eye[f["axis"][sel]]).astype(np.float32)  # = np.float32(plane - eye) per face
+    drawn = np.full((h, w), -1, dtype=np.int32)  # number (in sel) of the face a pixel shows; -1: a plane
+    large = (rects[:, 1] - rects[:, 0]) * (rects[:, 3] - rects[:, 2]) >= SMALL_FACE_PIXELS
+    for n in np.nonzero(large)[0].tolist():  # in increasing n: the strict `<` keeps the first of equal depths
+        k = sel[n]
+        r0, r1, c0, c1 = rects[n].tolist()
         axis = int(f["axis"][k])
         b, c = f["other"][k]
-        (b_lo, b_hi), (c_lo, c_hi) = f["bounds"][k]
-        t = np.float32(f["plane"][k] - eye[axis]) * inv[axis, r0:r1, c0:c1]
+        (b_lo, b_hi), (c_lo, c_hi) = f["bounds32"][k]
+        t = t_plane[n] * inv[axis, r0:r1, c0:c1]
         pb = t * d[b, r0:r1, c0:c1]
         pb += eye32[b]
         pc = t * d[c, r0:r1, c0:c1]
@@ -329,9 +356,58 @@ def render(scene, eye, rotation, horizon, camera):
         zsub = depth[r0:r1, c0:c1]
         hit = (t > NEAR) & (t < zsub) & (pb >= b_lo) & (pb <= b_hi) & (pc >= c_lo) & (pc <= c_hi)
         np.copyto(zsub, t, where=hit)
-        np.copyto(index[r0:r1, c0:c1], f["id"][k], where=hit)
-        np.copyto(face[r0:r1, c0:c1], 2 * axis + int(f["side"][k]), where=hit)
+        np.copyto(drawn[r0:r1, c0:c1], n, where=hit)
+    small = np.nonzero(~large)[0]
+    if len(small):
+        _draw_small(f, sel[small], small, rects[small], t_plane[small], eye32, d, inv, depth, drawn)
+    # Per-face tables with one more entry, which drawn == -1 (a plane) picks: its face code is 6.
+    face = np.append(f["code"][sel], np.int8(6))[drawn]
+    index = np.where(drawn >= 0, np.append(f["id"][sel], np.int32(0))[drawn], index)
     return depth, index, face
+
+
+SMALL_FACE_PIXELS = 800  # faces covering fewer screen pixels than this are drawn in one batch (speed only)
+
+
+def _draw_small(f, ks, ns, rects, t_plane, eye32, d, inv, depth, drawn):
+    """Draw faces `ks` (numbers `ns` in the frame's face order) at once into `depth` and `drawn`:
+    every pixel of their screen rectangles is one ray-plane test, as in render's loop, and a pixel
+    keeps its smallest (depth, number). Both are packed in one int64 key, depth's float32 bits
+    (monotonic for positive floats) above the number, so np.minimum.at finds each pixel's winner."""
+    h, w = depth.shape
+    hw = h * w
+    rows = (rects[:, 1] - rects[:, 0]).astype(np.int32)
+    cols = (rects[:, 3] - rects[:, 2]).astype(np.int32)
+    seg = np.repeat(np.arange(len(ks), dtype=np.int32), rows)            # one segment per rectangle row
+    first = np.cumsum(rows, dtype=np.int32) - rows
+    seg_row = rects[seg, 0].astype(np.int32) + np.arange(len(seg), dtype=np.int32) - first[seg]
+    seg_len = cols[seg]
+    seg_pix = seg_row * w + rects[seg, 2].astype(np.int32) - (np.cumsum(seg_len, dtype=np.int32) - seg_len)
+    run = np.arange(int(seg_len.sum()), dtype=np.int32)                 # (P,) pixel tests
+    axis, other, bounds = f["axis"][ks], f["other"][ks], f["bounds32"][ks]
+    spread = lambda per_face: np.repeat(per_face[seg], seg_len)         # a per-face value to each test
+    pix = run + np.repeat(seg_pix, seg_len)
+    t = spread(t_plane) * inv.reshape(-1)[pix + spread((axis * hw).astype(np.int32))]
+    pb = t * d.reshape(-1)[pix + spread((other[:, 0] * hw).astype(np.int32))]
+    pb += spread(eye32[other[:, 0]])
+    pc = t * d.reshape(-1)[pix + spread((other[:, 1] * hw).astype(np.int32))]
+    pc += spread(eye32[other[:, 1]])
+    flat = depth.reshape(-1)
+    hit = ((t > NEAR) & (t <= flat[pix]) & (pb >= spread(bounds[:, 0, 0])) & (pb <= spread(bounds[:, 0, 1]))
+           & (pc >= spread(bounds[:, 1, 0])) & (pc <= spread(bounds[:, 1, 1])))
+    pix = pix[hit]
+    if not len(pix):
+        return
+    key = (t[hit].view(np.int32).astype(np.int64) << 32) | (spread(ns.astype(np.int32))[hit] + 1)
+    best = np.full(hw, np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(best, pix, key)
+    touched = np.flatnonzero(best != np.iinfo(np.int64).max)
+    new = best[touched]
+    new_t, new_n = (new >> 32).astype(np.int32).view(np.float32), (new & 0xFFFFFFFF).astype(np.int32) - 1
+    old_t, old_n = flat[touched], drawn.reshape(-1)[touched]
+    win = (new_t < old_t) | ((new_t == old_t) & (new_n < old_n))
+    flat[touched[win]] = new_t[win]
+    drawn.reshape(-1)[touched[win]] = new_n[win]
 
 
 def shade(scene, index, face):
@@ -728,7 +804,8 @@ POROUS_TYPES = {"Chair", "Stool", "Faucet", "ArmChair", "ShelvingUnit", "TowelHo
                 "Knife", "ButterKnife", "Fork", "Spoon", "Spatula", "Ladle", "Pen", "Pencil"}
 
 
-def seen_points(lo, hi, eye, rotation, horizon, camera, depth, index, occluder_box, porous, reach, slack=0.03):
+def seen_points(lo, hi, eye, rotation, horizon, camera, depth, index, occluder_box, porous, reach, slack=0.03,
+                window=None):
     """THOR's visibility points: an object counts as seen when it is within reach (some part of its
     box within `reach` metres of the agent's vertical axis, between the floor and the camera: THOR
     gathers candidates in a capsule of that radius) and its centre or one of its 8 corners (pulled
@@ -736,7 +813,8 @@ def seen_points(lo, hi, eye, rotation, horizon, camera, depth, index, occluder_b
     `slack` metres) that does not itself contain the point: two things cannot fill the same space,
     so such a box is fatter than the mesh it stands for (an open cabinet's neighbour, a sink's rim);
     `porous` entities (a chair's back) hide nothing. Returns a bool per box.
-    occluder_box: (lo, hi) arrays (E, 3) of every entity index (NaN for floor, walls)."""
+    occluder_box: (lo, hi) arrays (E, 3) of every entity index (NaN for floor, walls). `window`: the
+    part of the frame (row0, row1, col0, col1) `depth` and `index` hold; a point outside it is not seen."""
     centre = (lo + hi) / 2
     corners = np.stack([np.where(np.array(m, dtype=bool), hi, lo) for m in np.ndindex(2, 2, 2)], 1)
     points = np.concatenate([centre[:, None], centre[:, None] + 0.9 * (corners - centre[:, None])], 1)  # (N, 9, 3)
@@ -747,13 +825,14 @@ def seen_points(lo, hi, eye, rotation, horizon, camera, depth, index, occluder_b
     with np.errstate(divide="ignore", invalid="ignore"):
         col = np.floor(camera.width / 2.0 + focal * (rel @ right) / z)
         row = np.floor(camera.height / 2.0 - focal * (rel @ up) / z)
-    inside = (z > NEAR) & (col >= 0) & (col < camera.width) & (row >= 0) & (row < camera.height)
+    top, bottom, left, right = window or (0, camera.height, 0, camera.width)
+    inside = (z > NEAR) & (col >= left) & (col < right) & (row >= top) & (row < bottom)
     axis = np.array([eye[0], 0.0, eye[2]])
     nearest = np.clip(axis, lo, hi)                                   # the box's point nearest the axis
     nearest[:, 1] = np.clip(nearest[:, 1], None, eye[1])
     in_reach = np.hypot(nearest[:, 0] - eye[0], nearest[:, 2] - eye[2]) <= reach
     in_reach &= (lo[:, 1] <= eye[1] + reach)
-    r, c = np.where(inside, row, 0).astype(int), np.where(inside, col, 0).astype(int)
+    r, c = np.where(inside, row - top, 0).astype(int), np.where(inside, col - left, 0).astype(int)
     shown = index[r, c]                                                # (N, 9) entity at each point's pixel
     o_lo, o_hi = occluder_box[0][shown], occluder_box[1][shown]
     overlapping = ((points >= o_lo) & (points <= o_hi)).all(-1)       # NaN boxes compare False
@@ -1025,15 +1104,7 @@ class House:
         """THOR's per-agent metadata for the current state; `visible` from the rendered frame."""
         name, success, message, code, result = self._last
         eye = self.eye()
-        n = len(self.objects)
-        limit = visibility_depth(self.camera.width, self.camera.height, self.camera.fov, float(self.rotation),
-                                 float(self.horizon), self.visibility_distance)
-        near = np.bincount(index[depth <= limit], minlength=n + 3)  # pixels of each entity within reach
-        g = self.geometry
-        gap = np.linalg.norm(np.clip(eye, g.drawn_lo, g.drawn_hi) - eye, axis=1)
-        near[g.drawn[gap < 1.5 * NEAR]] += 1  # closer than the near plane (or around the camera): in reach
-        near[g.drawn[seen_points(g.drawn_lo, g.drawn_hi, eye, self.rotation, self.horizon, self.camera, depth,
-                                 index, g.entity_box, g.porous, self.visibility_distance)]] += 1
+        near = self.visibility(index, depth)
         positions = np.array([[o["position"][a] for a in "xyz"] for o in self.objects])
         distance = np.linalg.norm(positions - eye, axis=1).tolist()
         objects = [dict(o, distance=distance[k], visible=bool(near[k] > 0)) for k, o in enumerate(self.objects)]
@@ -1051,6 +1122,50 @@ class House:
             "fov": self.camera.fov, "colors": colors, "thirdPartyCameras": [], "depthFormat": "Meters",
             "sceneBounds": None, "collided": False, "collidedObjects": [],
         }
+
+    def visibility(self, index, depth, window=None, rows=None):
+        """Per entity index, a count that is > 0 when THOR calls it visible in this frame: pixels of it
+        within reach, plus one when the camera is (nearly) in its box, plus one when one of its
+        visibility points is seen (seen_points). `window` and `rows`, for House.sees: the part of the
+        frame `index` and `depth` hold, and which drawn boxes (rows of geometry.drawn) to test."""
+        eye, g = self.eye(), self.geometry
+        top, bottom, left, right = window or (0, self.camera.height, 0, self.camera.width)
+        limit = visibility_depth(self.camera.width, self.camera.height, self.camera.fov, float(self.rotation),
+                                 float(self.horizon), self.visibility_distance)[top:bottom, left:right]
+        near = np.bincount(index[depth <= limit], minlength=len(self.objects) + 3)  # pixels within reach
+        rows = slice(None) if rows is None else rows
+        drawn, lo, hi = g.drawn[rows], g.drawn_lo[rows], g.drawn_hi[rows]
+        gap = np.linalg.norm(np.clip(eye, lo, hi) - eye, axis=1)
+        near[drawn[gap < 1.5 * NEAR]] += 1  # closer than the near plane (or around the camera): in reach
+        near[drawn[seen_points(lo, hi, eye, self.rotation, self.horizon, self.camera, depth, index, g.entity_box,
+                               g.porous, self.visibility_distance, window=window)]] += 1
+        return near
+
+    def sees(self, object_id, min_pixels=1):
+        """Whether a frame from the current pose shows `object_id` visible (as `visible` in metadata)
+        with at least `min_pixels` pixels. Only the part of the frame its box can cover is rendered:
+        its pixels and visibility points all lie there (the floor, drawn as a plane, is rendered whole;
+        an object off screen, one pixel), so the answer is the whole frame's at a fraction of the cost."""
+        k = next(j for j, o in enumerate(self.objects) if o["objectId"] == object_id)
+        g = self.geometry
+        rows = np.nonzero(g.drawn == k)[0]
+        window = None
+        if len(rows):
+            corners = np.concatenate([g.faces["corners"][g.faces["id"] == k],
+                                      box_faces(g.drawn_lo[rows], g.drawn_hi[rows], np.zeros(len(rows), bool),
+                                                np.full(len(rows), k))["corners"]])
+            _, focal = camera_rays(self.camera.width, self.camera.height, self.camera.fov)
+            rects = face_rects(corners, self.eye(), camera_axes(self.rotation, self.horizon), self.camera.width,
+                               self.camera.height, focal)
+            rects = rects[(rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])]
+            if not len(rects):  # off screen: only standing (nearly) in its box makes it visible
+                window = (0, 1, 0, 1)
+            else:
+                window = (int(rects[:, 0].min()), int(rects[:, 1].max()), int(rects[:, 2].min()), int(rects[:, 3].max()))
+        elif k != g.floor_index:
+            return False  # not drawn (picked up, sliced, shut in): no pixel
+        depth, index, _ = render(g, self.eye(), self.rotation, self.horizon, self.camera, window)
+        return int((index == k).sum()) >= min_pixels and self.visibility(index, depth, window, rows)[k] > 0
 
     def render_all(self):
         """(metadata, rgb, depth, segmentation RGBA (H, W, 4)): everything one THOR answer carries."""
