@@ -206,3 +206,25 @@ def test_gallery_script_writes_png(tmp_path):
     out = tmp_path / "g.png"
     subprocess.run([sys.executable, str(ROOT / "sim.py"), "gallery", "--out", str(out), "--size", "48"], check=True, timeout=120)
     assert out.stat().st_size > 1000
+
+
+@pytest.mark.parametrize("scene", ["FloorPlan1", "FloorPlan212", "FloorPlan305", "FloorPlan420"])
+def test_windowed_sees_agrees_with_full_frame(scene):
+    """House.sees renders only the window an object can cover; it must give the whole frame's answer
+    (visible in metadata and at least one pixel) for every object, from poses all over the room."""
+    house = sim.House(scene, 150, 150)
+    cells = sorted(house.reachable_cells)
+    rng = np.random.default_rng(0)
+    checked = agree = shown = 0
+    for c in rng.choice(len(cells), 6, replace=False):
+        x, z = cells[c]
+        house.apply({"action": "TeleportFull", "x": x * sim.GRID, "y": sim.AGENT_Y, "z": z * sim.GRID,
+                     "rotation": int(rng.choice([0, 90, 180, 270])), "horizon": int(rng.choice([0, 30, 60]))})
+        meta, _, _, _ = house.render_all()
+        _, index, _ = house.frames()
+        for k, o in enumerate(meta["objects"]):
+            full = o["visible"] and bool((index == k).any())
+            checked += 1
+            shown += full
+            agree += house.sees(o["objectId"]) == full
+    assert shown > 0 and agree == checked
