@@ -173,9 +173,11 @@ def test_hand_checked_slot_labels():
         out = instructions.goto_sentence(random.Random(seed), note)
         words = [w for w, _ in out]
         full += "left" in words and "right" in words           # the rest omit the last turn, as people do
-        for j, (w, l) in enumerate(out):  # a turn's side is action_desc, "on your left" is agent_dir
-            if w in ("left", "right", "around"):
-                assert l == ("agent_dir" if out[j - 1][0] == "your" else "action_desc")
+        for j, (w, l) in enumerate(out):  # a turn's side is action_desc ("turn to your left" too); "on your left"
+            if w in ("left", "right", "around"):  # after the place walked to is agent_dir
+                after_place = any(lab == "target_obj" for _, lab in out[:j])
+                assert l == ("agent_dir" if after_place and [x for x, _ in out[j - 2:j]] in (["on", "your"], ["on", "the"], ["to", "your"])
+                             else "action_desc")
         assert {"target_obj", "action_navi"} <= {l for _, l in out}
     assert full >= 14
     assert instructions.path_segments(["RotateRight", "RotateRight", "MoveAhead", "MoveAhead"]) == [("turn", "around"), ("walk", 2)]
