@@ -175,7 +175,7 @@ def test_hand_checked_slot_labels():
         full += "left" in words and "right" in words           # the rest omit the last turn, as people do
         for j, (w, l) in enumerate(out):  # a turn's side is action_desc ("turn to your left" too); "on your left"
             if w in ("left", "right", "around"):  # after the place walked to is agent_dir
-                after_place = any(lab == "target_obj" for _, lab in out[:j])
+                after_place = any(lab == "target_obj" for _, lab in out[:j]) and "action_navi" not in [x for _, x in out[j - 3:j]]
                 assert l == ("agent_dir" if after_place and [x for x, _ in out[j - 2:j]] in (["on", "your"], ["on", "the"], ["to", "your"])
                              else "action_desc")
         assert {"target_obj", "action_navi"} <= {l for _, l in out}
