@@ -907,6 +907,8 @@ def main(argv=None):
     export.add_argument("--out", required=True, help="directory for {train,dev,test}/seq.in, seq.out, label")
     export.add_argument("--split", help="write everything to this one split (default: train/dev/test by episode)")
     export.add_argument("--with-task-desc", action="store_true", help="also export the task_desc sentences")
+    export.add_argument("--limit", type=int, default=0,
+                        help="keep this many sentences per split, evenly spread over the episodes (default: all)")
     args = parser.parse_args(argv)
     if args.command == "generate":
         import tasks
@@ -919,7 +921,8 @@ def main(argv=None):
         opener = gzip.open if args.path.endswith(".gz") else open
         with opener(args.path, "rt") as f:
             records = [json.loads(line) for line in f if line.strip()]
-        counts = instructions.export_slots(records, args.out, args.split, with_task_desc=args.with_task_desc)
+        counts = instructions.export_slots(records, args.out, args.split, with_task_desc=args.with_task_desc,
+                                            limit=args.limit)
         print(", ".join(f"{k}: {v} sentences" for k, v in sorted(counts.items())) + f" written under {args.out}")
         return
     episodes, skipped = load_episodes(args.path)

@@ -668,9 +668,11 @@ def labelled_sentences(records, with_task_desc=False):
                 yield words, slots, intent
 
 
-def export_slots(records, out, split=None, dev_share=0.05, test_share=0.05, with_task_desc=False):
+def export_slots(records, out, split=None, dev_share=0.05, test_share=0.05, with_task_desc=False, limit=0):
     """Write the JointBERT layout under `out`: one split named `split`, or train/dev/test divided by
-    episode (a stable hash of its task_id). Returns {split: sentence count}."""
+    episode (a stable hash of its task_id). `limit` > 0 keeps that many sentences of each split, evenly
+    spread over the episodes (to mix a few generated sentences with a human-labelled set). Returns
+    {split: sentence count}."""
     groups = collections.defaultdict(list)
     for r in records:
         if split:
@@ -681,6 +683,8 @@ def export_slots(records, out, split=None, dev_share=0.05, test_share=0.05, with
         groups[name].extend(labelled_sentences([r], with_task_desc))
     out = Path(out)
     for name, rows in groups.items():
+        if 0 < limit < len(rows):
+            rows[:] = [rows[int(i * len(rows) / limit)] for i in range(limit)]
         d = out / name
         d.mkdir(parents=True, exist_ok=True)
         (d / "seq.in").write_text("".join(" ".join(w) + "\n" for w, _, _ in rows))

@@ -194,6 +194,10 @@ def test_export_layout(generated, tmp_path):
     assert len(lines[0]) == len(lines[1]) == len(lines[2]) == counts["train"] > 0
     assert all(len(a.split()) == len(b.split()) for a, b in zip(lines[0], lines[1]))
     assert (tmp_path / "slot_label.txt").read_text().split()[:3] == ["PAD", "UNK", "O"]
+    few = instructions.export_slots(list(generated.values()), tmp_path / "few", split="train", limit=5)
+    kept = (tmp_path / "few" / "train" / "seq.in").read_text().splitlines()
+    n = counts["train"]   # evenly spread over the episodes, not the first 5
+    assert few["train"] == 5 and kept == [lines[0][i * n // 5] for i in range(5)]
 
 
 def test_stats_lines(generated):
