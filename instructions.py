@@ -168,8 +168,20 @@ def plural(named):
         return [(w, named[0][1] if w != "of" else "O") for w in PLURAL[text].split()]
     head = 0 if len(named) > 2 and named[1][0] == "of" else len(named) - 1
     w, label = named[head]
-    w = PLURAL.get(w, w[:-1] + "ies" if w.endswith("y") and w[-2] not in "aeiou" else w + ("es" if w.endswith(("s", "sh", "ch", "x")) else "s"))
-    return named[:head] + [(w, label)] + named[head + 1:]
+    return named[:head] + [(plural_word(w), label)] + named[head + 1:]
+
+
+def plural_word(w):
+    """'mug' -> 'mugs', 'butterknife' -> 'butterknives' (a joined name ends like its last word)."""
+    if w in PLURAL:
+        return PLURAL[w]
+    ends = [k for k, v in PLURAL.items() if w.endswith(k) and " " not in v]
+    if ends:
+        k = max(ends, key=len)
+        return w[:-len(k)] + PLURAL[k]
+    if w.endswith("y") and w[-2] not in "aeiou":
+        return w[:-1] + "ies"
+    return w + ("es" if w.endswith(("s", "sh", "ch", "x")) else "s")
 
 
 def relation(house, object_id, meta):

@@ -90,3 +90,9 @@ def test_annotation_aligns_and_intents():
         for text, slots in zip(ann["high_descs"], ann["high_slots"]):
             assert len(text.split()) == len(slots) and set(slots) <= set(instructions.SLOT_LABELS)
         assert "target_obj" in ann["high_slots"][1] and "action_n_navi" in ann["high_slots"][1]
+
+
+def test_plural_of_joined_names():
+    assert [instructions.plural_word(w) for w in ["butterknife", "cardboardbox", "saltshaker", "bookshelf",
+                                                  "candy", "knife", "keys"]] == [
+        "butterknives", "cardboardboxes", "saltshakers", "bookshelves", "candies", "knives", "sets of keys"]
