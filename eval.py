@@ -565,7 +565,11 @@ def mapping_figures(out_dir: Path, samples, refined, split, seed, cfg) -> list[s
 # The MoViLan agent on episodes (issue 15): the episode loop (ALFRED's eval_task.py), the ablation
 # rows, sub-goal evaluation (Table 2), shards and merges, and the one-instruction run.
 # ---------------------------------------------------------------------------------------
-ROWS = ("MoViLan", "MoViLan + PerfectMap", "MoViLan + GTSeg", "MoViLan (projection only)")
+ROWS = ("MoViLan", "MoViLan + PerfectMap", "MoViLan + GTSeg", "MoViLan (projection only)",
+        "MoViLan + GTSeg + PerfectMap")
+DEFAULT_ROWS = ROWS[:4]
+"""The rows `python eval.py` prints; the last of ROWS (both ground-truth stand-ins: what the behaviours
+and the planner alone reach) is asked for with --rows."""
 PAPER_TABLE1 = {"MoViLan": {"success_rate": 0.37, "goal_condition_rate": 0.45},
                 "MoViLan + PerfectMap": {"success_rate": 0.60, "goal_condition_rate": 0.72}}
 SUBGOAL_TYPES = ("GotoLocation", "PickupObject", "PutObject", "ToggleObject", "HeatObject", "CoolObject",
@@ -637,20 +641,21 @@ def load_agent(row, parse="language", lang_ckpt=None, graph=None):
         else:
             notes.append(f"no {graph} (python train.py graph): hand-written names only")
     gcn = None
-    if row != "MoViLan (projection only)" and row != "MoViLan + PerfectMap":
+    perfect_map = row.endswith("PerfectMap")
+    if row != "MoViLan (projection only)" and not perfect_map:
         path = CHECKPOINTS / "gcn.pt"
         if path.exists():
             gcn = models.load_gcn(path)
         else:
             notes.append("no checkpoints/gcn.pt (python train.py gcn): projection-only map")
-    gt_seg = row == "MoViLan + GTSeg" or not (CHECKPOINTS / "seg.pt").exists()
-    if gt_seg and row != "MoViLan + GTSeg":
+    gt_seg = "GTSeg" in row or not (CHECKPOINTS / "seg.pt").exists()
+    if gt_seg and "GTSeg" not in row:
         notes.append("no checkpoints/seg.pt (python train.py seg): ground-truth segmentation stands in")
     segmenter = None
     if not gt_seg:
         segmenter = movilan.load_segmenter(CHECKPOINTS / "seg.pt")
     agent = movilan.MoViLan(language=language, gcn=gcn, segmenter=segmenter, graph=knowledge)
-    return agent, notes, {"gt_seg": gt_seg, "true_map": row == "MoViLan + PerfectMap"}
+    return agent, notes, {"gt_seg": gt_seg, "true_map": perfect_map}
 
 
 def observe(env, flags, failed_before):
@@ -1489,7 +1494,7 @@ def agent_main(p, args):
         if not args.out:
             p.error("--merge needs --out all.json")
         return merge_results(args.merge)
-    rows = [r.strip() for r in args.rows.split(",")] if args.rows else list(ROWS)
+    rows = [r.strip() for r in args.rows.split(",")] if args.rows else list(DEFAULT_ROWS)
     for r in rows:
         if r not in ROWS:
             p.error(f"--rows: unknown row '{r}' (choose from: {', '.join(ROWS)})")
@@ -1515,7 +1520,8 @@ def agent_main(p, args):
 
 def add_agent_flags(p):
     g = p.add_argument_group("the MoViLan agent (the default job, or --episodes PATH)")
-    g.add_argument("--rows", help=f"comma-separated ablation rows (default: all of {', '.join(ROWS)})")
+    g.add_argument("--rows", help=f"comma-separated ablation rows of: {', '.join(ROWS)} "
+                   f"(default: the first {len(DEFAULT_ROWS)})")
     g.add_argument("--parse", default="language", choices=["language", "expert"],
                    help="behaviours from the instruction (language module + rule tree), or from the "
                         "expert's high-level plan (an execution-only upper bound, not a paper row) "

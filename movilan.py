@@ -572,6 +572,9 @@ class AgentConfig:
     """The camera horizon range (THOR: up to 30 up, 60 down)."""
     look_step: float = 15.0
     """LookUp / LookDown step in degrees (ALFRED's 15)."""
+    max_off: float = 25.0
+    """Degrees off the heading a planning goal may leave an object (within the camera's 30-degree half field
+    of view, with a margin for the object's size; ours)."""
     floor_ratio: float = 2.0
     """A cell is free when its floor hits outnumber its object hits this many times (projection rule, ours)."""
 
@@ -608,7 +611,14 @@ class Memory:
     opened: list = field(default_factory=list)
     """(type, x, z) of receptacles the agent opened and has not closed."""
     panoramas: list = field(default_factory=list)
-    """(x, z) metres where the agent took a panorama."""
+    """(x, z) metres where the agent took a panorama looking down (horizon > 0: the floor, tables, counters)."""
+    level_panoramas: list = field(default_factory=list)
+    """(x, z) metres where the agent took a panorama at horizon 0 (what stands above the camera: wall
+    cabinets, microwaves over the stove, high shelves, which a downward view never shows)."""
+    surveyed: bool = False
+    """The first survey (both panoramas where the episode starts) is done."""
+    sliced: tuple = ()
+    """Types the agent has sliced: later operations on them look for the pieces (e.g. TomatoSliced) first."""
     turns: int = 0
     """Rotations of the panorama under way (0: none)."""
     path: list = field(default_factory=list)
@@ -675,20 +685,26 @@ def agree_on_objects(behaviours):
     precisely ("the bottle" ... "leave the spraybottle")."""
     out = list(behaviours)
     for i, b in enumerate(out):
-        if b.subgoal != "PickupObject" or not b.objects or len(b.objects[0]) < 2:
+        if b.subgoal != "PickupObject" or not b.objects or len(b.objects[0]) == 1:
             continue
         mine = tuple(b.objects[0])
         for later in out[i + 1:]:
             if later.subgoal == "PickupObject":
                 break
             if later.subgoal in ("PutObject", "HeatObject", "CoolObject", "CleanObject") and later.objects:
-                theirs = [t for t in later.objects[0] if t in mine]
-                if theirs and theirs[0] != mine[0]:
+                theirs = [t for t in later.objects[0] if t in mine or not mine]   # no name: the later one's
+                if theirs and (not mine or theirs[0] != mine[0]):
                     ranked = tuple(theirs) + tuple(t for t in mine if t not in theirs)
                     out[i] = b._replace(objects=(ranked,) + tuple(b.objects[1:])) if hasattr(b, "_replace") \
                         else replace(b, objects=(ranked,) + tuple(b.objects[1:]))
                 break
     return out
+
+
+def open_radius(kind):
+    """Metres within which a sighting of `kind` is the instance the agent opened: a fridge's or a
+    microwave's centre moves with its door when it opens, a drawer's or a cabinet's little (ours)."""
+    return 1.0 if kind in ("Fridge", "Microwave") else 0.5
 
 
 def interaction_target(b):
@@ -843,12 +859,13 @@ class MoViLan:
     def follow(self, memory, behaviours):
         """The memory with new behaviours to run (what it knows of the room kept)."""
         return replace(memory, behaviours=list(behaviours), ops=[], index=-1, op=0, path=[], tried=set(),
-                       searched=set(), turns=0, behaviour_start=memory.steps)
+                       searched=set(), turns=0, behaviour_start=memory.steps, surveyed=True)
 
     def _perceive(self, observation, memory):
         """Dead reckoning, the persistent map and the object memory after one observation."""
         cfg = self.cfg
         mem = replace(memory, objects=memory.objects, opened=list(memory.opened), panoramas=list(memory.panoramas),
+                      level_panoramas=list(memory.level_panoramas),
                       path=list(memory.path), tried=set(memory.tried), searched=set(memory.searched),
                       log=list(memory.log), failed_behaviours=list(memory.failed_behaviours))
         success = bool(observation["lastActionSuccess"])
@@ -941,14 +958,18 @@ class MoViLan:
 
     def _run_op(self, mem, view, stats):
         op = mem.ops[mem.op]
-        if mem.index == 0 and not mem.panoramas and mem.turns == 0:
-            mem.turns = 4
         if mem.turns:   # a panorama under way (Sec. 3.1: four views)
             mem.turns -= 1
             if mem.turns == 0:
-                mem.panoramas.append(self._xz(mem.pose))
+                done = mem.level_panoramas if mem.pose.horizon <= 0 else mem.panoramas
+                done.append(self._xz(mem.pose))
                 mem.path = []
             return "RotateRight", mem
+        if not mem.surveyed:   # where the episode starts: both panoramas, the room's first map
+            action = self._survey(mem)
+            if action is not None:
+                return action, mem
+            mem.surveyed = True
         kind = op[0]
         if kind == "look":   # hard / arbitrary navigation: the sentence's own actions, in order
             actions = [a for a in op[1] if a in NAVIGATION]
@@ -957,6 +978,18 @@ class MoViLan:
             mem.walked += 1
             return actions[mem.walked - 1], mem
         types = op[2] if kind == "act" else op[1]
+        if kind == "act" and op[1] == "PickupObject":
+            if mem.held and mem.held in types:   # "... and take it out again" after a heat: already in hand
+                return None, self._advance(mem)
+            types = tuple(t + "Sliced" for t in types if t in mem.sliced) + tuple(types)
+        if kind == "act" and op[1] == "CloseObject" and len(op) < 4:   # "close the door": what was opened last
+            if not mem.opened:
+                return None, self._advance(mem)
+            if not any(o[0] in types for o in mem.opened):
+                last = mem.opened[-1]
+                op = ("act", "CloseObject", (last[0],), "last opened", (last[1], last[2], open_radius(last[0])))
+                mem.ops = mem.ops[:mem.op] + [op] + mem.ops[mem.op + 1:]
+                types = op[2]
         if kind == "goto":
             if self._in_reach(stats, types, mem, "goto") is not None:
                 return None, self._advance(mem)
@@ -985,13 +1018,18 @@ class MoViLan:
                     mem.objects = [o for o in mem.objects if o is not gone]
             elif name == "PutObject":
                 behaviour = mem.behaviours[mem.index]
+                if behaviour.subgoal in ("HeatObject", "CoolObject", "CleanObject"):
+                    mem.ops = [o[:3] + ("stowed", (x, z, 1.2)) if o[:2] == ("act", "PickupObject") else o
+                               for o in mem.ops]
                 if behaviour.subgoal == "PutObject" and mem.held:
                     mem.objects = mem.objects + [ObjectEntry(mem.held, x, z, 0.9, placed=True, key=1 + max((o.key for o in mem.objects), default=0))]
                 mem.held = ""
+            elif name == "SliceObject":
+                mem.sliced = mem.sliced + (kind,)
             elif name == "OpenObject":
                 mem.opened.append((kind, x, z))
             elif name == "CloseObject":
-                mem.opened = [o for o in mem.opened if o[0] != kind or math.hypot(o[1] - x, o[2] - z) > 0.4]
+                mem.opened = [o for o in mem.opened if o[0] != kind or math.hypot(o[1] - x, o[2] - z) >= open_radius(kind)]
             if op is not None and (name == "PutObject" if op[0] == "put" else op[0] == "act" and name == op[1]):
                 mem = self._advance(mem)
                 if name == "PutObject" and (kind in ("Microwave", "Fridge") or
@@ -1031,7 +1069,7 @@ class MoViLan:
         return x + math.sin(t) * 0.75, z + math.cos(t) * 0.75
 
     def _is_open(self, mem, kind, at):
-        return any(o[0] == kind and math.hypot(o[1] - at[0], o[2] - at[1]) < 0.4 for o in mem.opened)
+        return any(o[0] == kind and math.hypot(o[1] - at[0], o[2] - at[1]) < open_radius(kind) for o in mem.opened)
 
     def _in_reach(self, stats, types, mem, name="", at=None):
         """(type, instance id, x, z) of the best instance of the first type (in rank order) in view within
@@ -1046,11 +1084,11 @@ class MoViLan:
             for kind_seen, near, count, k, x, z, y in stats:
                 if kind_seen != kind or near < self.cfg.min_pixels:
                     continue
-                if at is not None and math.hypot(at[0] - x, at[1] - z) > 0.6:
+                if at is not None and math.hypot(at[0] - x, at[1] - z) > (at[2] if len(at) > 2 else 0.6):
                     continue
                 if name == "PickupObject" and any(p[0] == kind and math.hypot(p[1] - x, p[2] - z) < 0.3 for p in placed):
                     continue
-                was_opened = any(p[0] == kind and math.hypot(p[1] - x, p[2] - z) < 0.4 for p in mem.opened)
+                was_opened = self._is_open(mem, kind, (x, z))
                 if name == "OpenObject" and was_opened:
                     continue
                 score = near + (10 ** 6 if name == "CloseObject" and was_opened else 0)
@@ -1078,8 +1116,11 @@ class MoViLan:
             return action, mem
         pick = mem.ops[mem.op][0] == "act" and mem.ops[mem.op][1] == "PickupObject"
         entries = [o for o in mem.objects if o.kind in types and not (pick and o.placed)
-                   and (at is None or math.hypot(o.x - at[0], o.z - at[1]) < 0.6)]
+                   and (at is None or math.hypot(o.x - at[0], o.z - at[1]) < (at[2] if len(at) > 2 else 0.6))]
         entries.sort(key=lambda o: types.index(o.kind))
+        op = mem.ops[mem.op]
+        if not entries and len(op) > 4 and op[3] == "stowed":   # not seen in there yet: go to where it was put
+            entries = [ObjectEntry(types[0], op[4][0], op[4][1], 0.9, key=-1)]
         goals = {}
         for rank, o in enumerate(entries):
             for g in self._goals(o, cells):
@@ -1122,9 +1163,33 @@ class MoViLan:
                     continue
                 heading = int(round(math.degrees(math.atan2(dx, dz)) / 90.0)) % 4 * 90
                 off = abs((math.degrees(math.atan2(dx, dz)) - heading + 180) % 360 - 180)
-                if off <= 35:
+                if off <= self.cfg.max_off:
                     out.append(((i, k), heading))
         return out
+
+    def _look_to(self, mem, horizon):
+        """LookUp / LookDown towards `horizon` degrees, None when there."""
+        if mem.pose.horizon < horizon:
+            return "LookDown"
+        if mem.pose.horizon > horizon:
+            return "LookUp"
+        return None
+
+    def _survey(self, mem, types=()):
+        """The next action of the panoramas where the agent stands (None when both are taken and the camera
+        is back at the walking horizon): four views looking down (cfg.start_horizon), then four at
+        horizon 0, since a view 30 degrees down never shows what stands above the camera."""
+        here = self._xz(mem.pose)
+        for done, horizon in ((mem.panoramas, self.cfg.start_horizon), (mem.level_panoramas, 0.0)):
+            if all(math.hypot(here[0] - px, here[1] - pz) > 0.5 for px, pz in done):
+                action = self._look_to(mem, horizon)
+                if action is None:
+                    mem.turns = 3
+                    mem.log.append((mem.steps, mem.index, f"panorama at horizon {horizon:.0f}"
+                                    + (f", searching for {types}" if types else "")))
+                    action = "RotateRight"
+                return action
+        return self._look_to(mem, self.cfg.start_horizon)
 
     def _open_to_search(self, mem, types, containers, here):
         """Insert an operation that opens the nearest of `containers` (then the search goes on)."""
@@ -1143,10 +1208,9 @@ class MoViLan:
         if len(op) > 3 and op[3] == "search":
             mem.log.append((mem.steps, mem.index, f"the {types[0]} to open is out of reach: going on"))
             return None, self._advance(mem)
-        if all(math.hypot(here[0] - px, here[1] - pz) > 0.5 for px, pz in mem.panoramas):
-            mem.turns = 3
-            mem.log.append((mem.steps, mem.index, f"searching for {types}: panorama"))
-            return "RotateRight", mem
+        action = self._survey(mem, types)
+        if action is not None:
+            return action, mem
         containers = [o for o in mem.objects if o.kind in CLOSED_CONTAINERS
                       and (o.kind, round(o.x, 1), round(o.z, 1)) not in mem.searched
                       and not any(p[0] == o.kind and math.hypot(p[1] - o.x, p[2] - o.z) < 1.0 for p in mem.opened)]
