@@ -701,6 +701,16 @@ def agree_on_objects(behaviours):
     return out
 
 
+def known_rank(types, objects):
+    """The ranked types up to the first one the object memory knows: a lower-ranked candidate ("Toilet"
+    for "the counter") is taken only while no better-ranked one has been seen anywhere in the room."""
+    seen = {o.kind for o in objects if not o.placed}
+    for i, kind in enumerate(types):
+        if kind in seen:
+            return tuple(types[:i + 1])
+    return tuple(types)
+
+
 def open_radius(kind):
     """Metres within which a sighting of `kind` is the instance the agent opened: a fridge's or a
     microwave's centre moves with its door when it opens, a drawer's or a cabinet's little (ours)."""
@@ -1079,7 +1089,7 @@ class MoViLan:
         if here in mem.tried:
             return None
         placed = [(o.kind, o.x, o.z) for o in mem.objects if o.placed]
-        for kind in types:
+        for kind in known_rank(types, mem.objects):
             best = None
             for kind_seen, near, count, k, x, z, y in stats:
                 if kind_seen != kind or near < self.cfg.min_pixels:
