@@ -547,6 +547,7 @@ CLOSED_CONTAINERS = frozenset({"Fridge", "Microwave", "Cabinet", "Drawer", "Safe
 """Closed receptacles a small object may hide in: opened one after another when a search finds nothing."""
 STRUCTURE = frozenset({"Floor", "Wall", "Ceiling"})
 KNIVES = ("Knife", "ButterKnife")
+LAMPS = frozenset({"FloorLamp", "DeskLamp"})
 
 
 @dataclass
@@ -651,6 +652,8 @@ def behaviour_ops(b):
     if s == "GotoLocation":
         return [("goto", first)]
     if s == "PickupObject":
+        if first and set(first) <= LAMPS:   # "click the light on" read as a pickup: lamps are switched, not carried
+            return [("act", "ToggleObjectOn", first)]
         return [("act", "PickupObject", first)]
     if s == "PutObject":
         return [("put", second)]
@@ -699,6 +702,16 @@ def agree_on_objects(behaviours):
                         else replace(b, objects=(ranked,) + tuple(b.objects[1:]))
                 break
     return out
+
+
+def wrong_kind(message):
+    """Whether a failure says the object cannot take the action at all (THOR's 'must have the property
+    CanPickup', 'NOT a receptacle', 'not an Openable object', 'not toggleable', 'not a valid Object Type to be
+    placed in'): another ranked type is tried."""
+    text = message.lower()
+    return any(s in text for s in ("canpickup", "not pickupable", "not a receptacle", "not receptacle",
+                                   "not an openable", "not toggleable", "canbesliced",
+                                   "not a valid object type to be placed"))
 
 
 def known_rank(types, objects):
@@ -786,15 +799,18 @@ def dead_reckon(pose, last, success, cfg):
     return pose
 
 
-def free_cells(nav, amap, pose, around=3):
+def free_cells(nav, amap, pose, around=3, optimistic=False):
     """The planner's cells in the start frame: (x_cell, z_cell) of every navigable cell, the cells
     stood on, and the unseen cells within `around` cells of the agent (the floor below the camera's
-    view), minus registered collisions."""
+    view), minus registered collisions; `optimistic`: every unseen cell too (a plan through what has
+    not been seen yet, taken when the seen cells hold none; a wrong guess costs a collision, which is
+    registered and planned around)."""
     o = nav.shape[0] // 2
     near = np.zeros(nav.shape, bool)
     r, c = o - pose.z_cell, o + pose.x_cell
     near[max(r - around, 0):r + around + 1, max(c - around, 0):c + around + 1] = True
-    free = ((nav == NAVIGABLE) | amap.visited | (near & (nav == UNKNOWN))) & ~amap.collision
+    unseen = nav == UNKNOWN
+    free = ((nav == NAVIGABLE) | amap.visited | (unseen & (near | optimistic))) & ~amap.collision
     rows, cols = np.nonzero(free)
     return set(zip((cols - o).tolist(), (o - rows).tolist()))
 
@@ -1056,13 +1072,14 @@ class MoViLan:
             return self._advance(mem)
         if name in ("ToggleObjectOn", "ToggleObjectOff") and "already" in message:
             return self._advance(mem)
-        if op is not None and op[0] in ("act", "put") and ("not pickupable" in message or "not receptacle" in message):
+        if op is not None and op[0] in ("act", "put") and wrong_kind(message):
             at = 2 if op[0] == "act" else 1   # the wrong one of the ranked types: go on with the others
             rest = tuple(t for t in op[at] if t != kind)
             if rest:
                 mem.ops = mem.ops[:mem.op] + [op[:at] + (rest,) + op[at + 1:]] + mem.ops[mem.op + 1:]
                 mem.path, mem.tried = [], set()
                 return mem
+            return self._give_up(mem, f"{name}: no ranked type takes it ({message})")
         mem.retries += 1
         mem.tried.add(("here", self._xz(mem.pose), mem.pose.heading))
         if mem.retries > 3:
@@ -1125,6 +1142,7 @@ class MoViLan:
                     return self._approach(mem, types, stats, at)
             return action, mem
         pick = mem.ops[mem.op][0] == "act" and mem.ops[mem.op][1] == "PickupObject"
+        types = known_rank(types, mem.objects)   # as _in_reach: the best-ranked type the room is known to hold
         entries = [o for o in mem.objects if o.kind in types and not (pick and o.placed)
                    and (at is None or math.hypot(o.x - at[0], o.z - at[1]) < (at[2] if len(at) > 2 else 0.6))]
         entries.sort(key=lambda o: types.index(o.kind))
@@ -1149,6 +1167,8 @@ class MoViLan:
             return self._approach(mem, types, stats, at)
         if goals:
             path = planner.astar(cells, state, set(goals))
+            if not path:   # no path over the seen floor: through the unseen cells (Sec. 3.4 collisions)
+                path = planner.astar(free_cells(mem.nav, mem.amap, mem.pose, optimistic=True), state, set(goals))
             if path:
                 mem.path = path[1:]
                 return path[0], mem
