@@ -772,9 +772,9 @@ def remember_objects(objects, stats, cfg):
     for kind, _, count, _, x, z, y in stats:
         if count < 2:
             continue
-        best = min((o for o in objects if o.kind == kind), default=None,
-                   key=lambda o: math.hypot(o.x - x, o.z - z))
-        if best is not None and math.hypot(best.x - x, best.z - z) < cfg.merge_distance:
+        best = min((o for o in objects if o.kind == kind), default=None,   # 3-D: stacked drawers stay apart
+                   key=lambda o: math.dist((o.x, o.z, o.y), (x, z, y)))
+        if best is not None and math.dist((best.x, best.z, best.y), (x, z, y)) < cfg.merge_distance:
             w = 1.0 / (best.seen + 1)
             best.x, best.z, best.y = best.x + w * (x - best.x), best.z + w * (z - best.z), best.y + w * (y - best.y)
             best.seen += 1
@@ -1079,7 +1079,8 @@ class MoViLan:
                 mem.ops = mem.ops[:mem.op] + [op[:at] + (rest,) + op[at + 1:]] + mem.ops[mem.op + 1:]
                 mem.path, mem.tried = [], set()
                 return mem
-            return self._give_up(mem, f"{name}: no ranked type takes it ({message})")
+            if op[0] == "act" and name == "PickupObject":   # nothing else to try (a wrong mask retries below)
+                return self._give_up(mem, f"{name}: no ranked type takes it ({message})")
         mem.retries += 1
         mem.tried.add(("here", self._xz(mem.pose), mem.pose.heading))
         if mem.retries > 3:
@@ -1243,7 +1244,7 @@ class MoViLan:
             return action, mem
         containers = [o for o in mem.objects if o.kind in CLOSED_CONTAINERS
                       and (o.kind, round(o.x, 1), round(o.z, 1)) not in mem.searched
-                      and not any(p[0] == o.kind and math.hypot(p[1] - o.x, p[2] - o.z) < 1.0 for p in mem.opened)]
+                      and not self._is_open(mem, o.kind, (o.x, o.z))]
         hinted = [o for o in containers if o.kind in mem.hint]
         if hinted and op[0] != "goto":   # the place the instruction named, opened first
             return self._open_to_search(mem, types, hinted, here)

@@ -278,6 +278,7 @@ class SceneGeometry:
 
 HOLE_TYPES = {"SinkBasin", "BathtubBasin", "Sink"}
 HOLE_MARGIN = np.array([0.05, 0.0, 0.05])  # the hole is a little wider than the basin's box: a rim
+RIM_TYPES = {"Faucet"}  # stands on the rim over the hole: never cut away with it (its box overlaps the basin's)
 # A counter top is a thin slab whose bounding box, for an L- or U-shaped counter, spans the whole
 # kitchen. Only the parts of it over cabinetry, or under things resting on it, are kept.
 SLAB_TYPES = {"CounterTop"}
@@ -320,7 +321,8 @@ def cut_basin_holes(lo, hi, hollow, ids, objects):
             overlaps = (b_lo[0] < hi[h, 0] and b_hi[0] > lo[h, 0] and b_lo[2] < hi[h, 2] and b_hi[2] > lo[h, 2]
                         and b_lo[1] < hi[h, 1] + 0.05 and b_hi[1] > lo[h, 1])
             covers = (b_lo <= lo[h]).all() and (b_hi >= hi[h]).all()   # e.g. the Sink around its basin
-            if b_hollow or not overlaps or covers or b_id == ids[h] or b_id not in static:
+            if b_hollow or not overlaps or covers or b_id == ids[h] or b_id not in static \
+                    or objects[b_id]["objectType"] in RIM_TYPES:
                 keep_lo.append(b_lo), keep_hi.append(b_hi), keep_hollow.append(b_hollow), keep_ids.append(b_id)
                 continue
             for p_lo, p_hi in box_minus_footprint(b_lo, b_hi, lo[h] - HOLE_MARGIN, hi[h] + HOLE_MARGIN):

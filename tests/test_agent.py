@@ -75,6 +75,20 @@ def test_an_episode_succeeds_with_the_ground_truth_stand_ins(episode):
     assert env.failures < 10
 
 
+SEVEN = tasks.generate(14, "dev", 0)[7:]   # the second episode of each task type in the dev rooms
+
+
+@pytest.mark.parametrize("record", SEVEN, ids=[r["task_type"] for r in SEVEN])
+def test_each_task_type_succeeds_with_the_ground_truth_stand_ins(record):
+    """A whole episode of each of ALFRED's 7 task types, expert parse, + GTSeg + PerfectMap (a regression
+    test of the behaviours and the planner: these episodes were solved when the test was written)."""
+    episode = alfred.episode_from_record(record, "test")
+    agent, _, flags = E.load_agent("MoViLan + GTSeg + PerfectMap", "expert")
+    record, memory, env = E.run_episode(agent, flags, episode, episode.annotations[0], "expert", max_steps=400)
+    assert record["success"], [m for _, _, m in memory.log]
+    assert record["gc_satisfied"] == record["gc_total"] and env.failures < 10
+
+
 def test_an_empty_instruction_is_a_logged_failure_not_a_crash(episode):
     agent = movilan.MoViLan()
     memory = agent.start(behaviours=[E.OracleBehaviour("NoOp", "", (), note="the sentence says nothing doable")])
