@@ -757,20 +757,24 @@ def run_subgoals(pairs, row, spec, log=sys.stdout):
     from house import subgoals
     agent, _, flags = load_agent(row, spec["parse"], spec.get("lang_ckpt"), spec.get("graph"))
     records = []
-    for episode, a in pairs:
-        annotation = episode.annotations[a] if episode.annotations else {}
-        for index in subgoals.evaluable(episode):
-            try:
-                record = run_subgoal(agent, flags, episode, annotation, index, spec["parse"])
-            except Exception as err:   # logged and counted as a failure
-                record = {"task_id": episode.task_id, "subgoal": subgoals.discrete(episode, index)[0],
-                          "index": index, "success": False, "agent_steps": 0, "error": f"{type(err).__name__}: {err}"}
-                print(f"  sub-goal {episode.task_id}#{index}: {record['error']}", file=log, flush=True)
-            record["annotation"] = a
-            records.append(record)
-        print(f"  [Table 2] {episode.task_id}#{a}: " + " ".join(
-            f"{r['subgoal']}={'ok' if r['success'] else 'no'}" for r in records if r["task_id"] == episode.task_id
-            and r["annotation"] == a), file=log, flush=True)
+    try:
+        for episode, a in pairs:
+            annotation = episode.annotations[a] if episode.annotations else {}
+            for index in subgoals.evaluable(episode):
+                try:
+                    record = run_subgoal(agent, flags, episode, annotation, index, spec["parse"])
+                except Exception as err:   # logged and counted as a failure
+                    record = {"task_id": episode.task_id, "subgoal": subgoals.discrete(episode, index)[0],
+                              "index": index, "success": False, "agent_steps": 0,
+                              "error": f"{type(err).__name__}: {err}"}
+                    print(f"  sub-goal {episode.task_id}#{index}: {record['error']}", file=log, flush=True)
+                record["annotation"] = a
+                records.append(record)
+            print(f"  [Table 2] {episode.task_id}#{a}: " + " ".join(
+                f"{r['subgoal']}={'ok' if r['success'] else 'no'}" for r in records if r["task_id"] == episode.task_id
+                and r["annotation"] == a), file=log, flush=True)
+    except KeyboardInterrupt:   # Table 1 and the sub-goals done so far are kept and written
+        print(f"  [Table 2] interrupted: {len(records)} sub-goals kept", file=log, flush=True)
     return records
 
 

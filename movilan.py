@@ -548,6 +548,9 @@ CLOSED_CONTAINERS = frozenset({"Fridge", "Microwave", "Cabinet", "Drawer", "Safe
 STRUCTURE = frozenset({"Floor", "Wall", "Ceiling"})
 KNIVES = ("Knife", "ButterKnife")
 LAMPS = frozenset({"FloorLamp", "DeskLamp"})
+SURFACES = ("CounterTop", "DiningTable", "SideTable", "Desk", "CoffeeTable", "Dresser", "Shelf", "Bed", "Sofa",
+            "ArmChair")
+"""Where the agent sets down what it holds when the hand must be freed (ours)."""
 
 
 @dataclass
@@ -640,6 +643,8 @@ class Memory:
     """The place types the last GotoLocation named: the first containers a search opens."""
     walked: int = 0
     """Actions of the current hard / arbitrary navigation already taken."""
+    placing: str = ""
+    """The type just put down: the next frame's instance of it nearest the agent is marked as placed."""
 
 
 def behaviour_ops(b):
@@ -714,10 +719,11 @@ def wrong_kind(message):
                                    "not a valid object type to be placed"))
 
 
-def known_rank(types, objects):
+def known_rank(types, objects, placed=False):
     """The ranked types up to the first one the object memory knows: a lower-ranked candidate ("Toilet"
-    for "the counter") is taken only while no better-ranked one has been seen anywhere in the room."""
-    seen = {o.kind for o in objects if not o.placed}
+    for "the counter") is taken only while no better-ranked one has been seen anywhere in the room.
+    `placed`: what the agent put down itself counts (a receptacle to put into, not a thing to pick up)."""
+    seen = {o.kind for o in objects if placed or not o.placed}
     for i, kind in enumerate(types):
         if kind in seen:
             return tuple(types[:i + 1])
@@ -780,6 +786,21 @@ def remember_objects(objects, stats, cfg):
             best.seen += 1
         else:
             objects.append(ObjectEntry(kind, x, z, y, key=1 + max((o.key for o in objects), default=0)))
+    return objects
+
+
+def mark_placed(objects, stats, kind):
+    """The object memory with the entry of `kind` the agent just put down marked `placed` (a pick-two task
+    must not pick it up again): the sighting of that type with the most pixels within reach."""
+    seen = [s for s in stats if s[0] == kind and s[1] > 0]
+    if not seen:
+        return objects
+    _, _, _, _, x, z, y = max(seen, key=lambda s: s[1])
+    mine = [o for o in objects if o.kind == kind]
+    if not mine:
+        return objects
+    best = min(mine, key=lambda o: math.dist((o.x, o.z, o.y), (x, z, y)))
+    best.placed = True
     return objects
 
 
@@ -911,6 +932,8 @@ class MoViLan:
         mem.nav = self._refresh_nav(mem, view)
         stats = instance_stats(view, mem.pose, cfg, self.map_cfg)
         mem.objects = remember_objects(mem.objects, stats, cfg)
+        if mem.placing:
+            mem.objects, mem.placing = mark_placed(mem.objects, stats, mem.placing), ""
         return mem, view, stats
 
     def act(self, observation, memory):
@@ -1004,9 +1027,17 @@ class MoViLan:
             mem.walked += 1
             return actions[mem.walked - 1], mem
         types = op[2] if kind == "act" else op[1]
+        if kind == "act" and op[1] == "SliceObject" and mem.held not in KNIVES:
+            mem.ops = mem.ops[:mem.op] + [("act", "PickupObject", KNIVES)] + mem.ops[mem.op:]
+            mem.log.append((mem.steps, mem.index, "slicing needs a knife in hand: picking one up first"))
+            return None, mem
         if kind == "act" and op[1] == "PickupObject":
             if mem.held and mem.held in types:   # "... and take it out again" after a heat: already in hand
                 return None, self._advance(mem)
+            if mem.held:   # a hand holds one thing: what it holds (the knife after a slice) goes down first
+                mem.ops = mem.ops[:mem.op] + [("put", SURFACES)] + mem.ops[mem.op:]
+                mem.log.append((mem.steps, mem.index, f"putting the {mem.held} down to free the hand"))
+                return None, mem
             types = tuple(t + "Sliced" for t in types if t in mem.sliced) + tuple(types)
         if kind == "act" and op[1] == "CloseObject" and len(op) < 4:   # "close the door": what was opened last
             if not mem.opened:
@@ -1048,7 +1079,7 @@ class MoViLan:
                     mem.ops = [o[:3] + ("stowed", (x, z, 1.2)) if o[:2] == ("act", "PickupObject") else o
                                for o in mem.ops]
                 if behaviour.subgoal == "PutObject" and mem.held:
-                    mem.objects = mem.objects + [ObjectEntry(mem.held, x, z, 0.9, placed=True, key=1 + max((o.key for o in mem.objects), default=0))]
+                    mem.placing = mem.held   # marked where the next frame shows it (_mark_placed)
                 mem.held = ""
             elif name == "SliceObject":
                 mem.sliced = mem.sliced + (kind,)
@@ -1107,7 +1138,7 @@ class MoViLan:
         if here in mem.tried:
             return None
         placed = [(o.kind, o.x, o.z) for o in mem.objects if o.placed]
-        for kind in known_rank(types, mem.objects):
+        for kind in known_rank(types, mem.objects, placed=name != "PickupObject"):
             best = None
             for kind_seen, near, count, k, x, z, y in stats:
                 if kind_seen != kind or near < self.cfg.min_pixels:
@@ -1119,6 +1150,9 @@ class MoViLan:
                 was_opened = self._is_open(mem, kind, (x, z))
                 if name == "OpenObject" and was_opened:
                     continue
+                if name == "PutObject" and any(p[0] == kind for p in placed) and not any(
+                        p[0] == kind and math.hypot(p[1] - x, p[2] - z) < 0.3 for p in placed):
+                    continue   # into the bowl it set down itself, not another one
                 score = near + (10 ** 6 if name == "CloseObject" and was_opened else 0)
                 if best is None or score > best[0]:
                     best = (score, k, x, z)
@@ -1143,11 +1177,13 @@ class MoViLan:
                     return self._approach(mem, types, stats, at)
             return action, mem
         pick = mem.ops[mem.op][0] == "act" and mem.ops[mem.op][1] == "PickupObject"
-        types = known_rank(types, mem.objects)   # as _in_reach: the best-ranked type the room is known to hold
+        types = known_rank(types, mem.objects, placed=not pick)   # as _in_reach
         entries = [o for o in mem.objects if o.kind in types and not (pick and o.placed)
                    and (at is None or math.hypot(o.x - at[0], o.z - at[1]) < (at[2] if len(at) > 2 else 0.6))]
         entries.sort(key=lambda o: types.index(o.kind))
         op = mem.ops[mem.op]
+        if op[0] == "put" and any(o.placed for o in entries):   # into the bowl it set down itself
+            entries = [o for o in entries if o.placed]
         if not entries and len(op) > 4 and op[3] == "stowed":   # not seen in there yet: go to where it was put
             entries = [ObjectEntry(types[0], op[4][0], op[4][1], 0.9, key=-1)]
         goals = {}
