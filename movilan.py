@@ -613,7 +613,7 @@ class Memory:
     objects: list = field(default_factory=list)
     held: str = ""
     opened: list = field(default_factory=list)
-    """(type, x, z) of receptacles the agent opened and has not closed."""
+    """(type, x, z, y) of receptacles the agent opened and has not closed."""
     panoramas: list = field(default_factory=list)
     """(x, z) metres where the agent took a panorama looking down (horizon > 0: the floor, tables, counters)."""
     level_panoramas: list = field(default_factory=list)
@@ -734,6 +734,15 @@ def open_radius(kind):
     """Metres within which a sighting of `kind` is the instance the agent opened: a fridge's or a
     microwave's centre moves with its door when it opens, a drawer's or a cabinet's little (ours)."""
     return 1.0 if kind in ("Fridge", "Microwave") else 0.5
+
+
+def same_opened(entry, kind, at):
+    """Whether an entry (type, x, z, y) of the receptacles the agent opened is the instance of `kind` seen
+    at `at` (x, z[, y]): near enough across the floor (open_radius) and, for drawers and cabinets stacked
+    one over another, at the same height."""
+    if entry[0] != kind or math.hypot(entry[1] - at[0], entry[2] - at[1]) >= open_radius(kind):
+        return False
+    return len(at) < 3 or kind in ("Fridge", "Microwave") or abs(entry[3] - at[2]) < 0.15
 
 
 def interaction_target(b):
@@ -1058,13 +1067,13 @@ class MoViLan:
         hit = self._in_reach(stats, types, mem, name, at)
         if hit is None:
             return self._approach(mem, types, stats, at)
-        kind_seen, k, x, z = hit
-        if kind == "put" and kind_seen in OPENABLE and not self._is_open(mem, kind_seen, (x, z)):
-            return ("OpenObject", view["instances"] == k, kind_seen, x, z), mem
-        return (name, view["instances"] == k, kind_seen, x, z), mem
+        kind_seen, k, x, z, y = hit
+        if kind == "put" and kind_seen in OPENABLE and not self._is_open(mem, kind_seen, (x, z, y)):
+            return ("OpenObject", view["instances"] == k, kind_seen, x, z, y), mem
+        return (name, view["instances"] == k, kind_seen, x, z, y), mem
 
     def _after_interaction(self, mem, success, message):
-        name, kind, x, z = mem.last
+        name, kind, x, z, y = mem.last
         op = mem.ops[mem.op] if 0 <= mem.op < len(mem.ops) else None
         if success:
             if name == "PickupObject":
@@ -1084,18 +1093,18 @@ class MoViLan:
             elif name == "SliceObject":
                 mem.sliced = mem.sliced + (kind,)
             elif name == "OpenObject":
-                mem.opened.append((kind, x, z))
+                mem.opened.append((kind, x, z, y))
             elif name == "CloseObject":
-                mem.opened = [o for o in mem.opened if o[0] != kind or math.hypot(o[1] - x, o[2] - z) >= open_radius(kind)]
+                mem.opened = [o for o in mem.opened if not same_opened(o, kind, (x, z, y))]
             if op is not None and (name == "PutObject" if op[0] == "put" else op[0] == "act" and name == op[1]):
                 mem = self._advance(mem)
                 if name == "PutObject" and (kind in ("Microwave", "Fridge") or
-                                            kind in OPENABLE and self._is_open(mem, kind, (x, z))):
+                                            kind in OPENABLE and self._is_open(mem, kind, (x, z, y))):
                     mem.ops = mem.ops[:mem.op] + [("act", "CloseObject", (kind,))] + mem.ops[mem.op:]
             return mem
         mem.log.append((mem.steps, mem.index, f"{name} on {kind} failed: {message}"))
         if name == "OpenObject" and ("already open" in message or "not openable" in message):
-            mem.opened.append((kind, x, z))
+            mem.opened.append((kind, x, z, y))
             if op is not None and op[0] == "act" and op[1] == "OpenObject":
                 return self._advance(mem)
             return mem
@@ -1128,10 +1137,10 @@ class MoViLan:
         return x + math.sin(t) * 0.75, z + math.cos(t) * 0.75
 
     def _is_open(self, mem, kind, at):
-        return any(o[0] == kind and math.hypot(o[1] - at[0], o[2] - at[1]) < open_radius(kind) for o in mem.opened)
+        return any(same_opened(o, kind, at) for o in mem.opened)
 
     def _in_reach(self, stats, types, mem, name="", at=None):
-        """(type, instance id, x, z) of the best instance of the first type (in rank order) in view within
+        """(type, instance id, x, z, y) of the best instance of the first type (in rank order) in view within
         reach: most pixels within reach; for a pickup not one the agent placed itself, for an open not
         one it opened, for a close the one it opened; `at` (x, z): only the instance there."""
         here = ("here", self._xz(mem.pose), mem.pose.heading)
@@ -1147,7 +1156,7 @@ class MoViLan:
                     continue
                 if name == "PickupObject" and any(p[0] == kind and math.hypot(p[1] - x, p[2] - z) < 0.3 for p in placed):
                     continue
-                was_opened = self._is_open(mem, kind, (x, z))
+                was_opened = self._is_open(mem, kind, (x, z, y))
                 if name == "OpenObject" and was_opened:
                     continue
                 if name == "PutObject" and any(p[0] == kind for p in placed) and not any(
@@ -1155,7 +1164,7 @@ class MoViLan:
                     continue   # into the bowl it set down itself, not another one
                 score = near + (10 ** 6 if name == "CloseObject" and was_opened else 0)
                 if best is None or score > best[0]:
-                    best = (score, k, x, z)
+                    best = (score, k, x, z, y)
             if best is not None:
                 return (kind,) + best[1:]
         return None
@@ -1280,7 +1289,7 @@ class MoViLan:
             return action, mem
         containers = [o for o in mem.objects if o.kind in CLOSED_CONTAINERS
                       and (o.kind, round(o.x, 1), round(o.z, 1)) not in mem.searched
-                      and not self._is_open(mem, o.kind, (o.x, o.z))]
+                      and not self._is_open(mem, o.kind, (o.x, o.z, o.y))]
         hinted = [o for o in containers if o.kind in mem.hint]
         if hinted and op[0] != "goto":   # the place the instruction named, opened first
             return self._open_to_search(mem, types, hinted, here)
