@@ -950,7 +950,7 @@ class MoViLan:
         mem, view, stats = self._perceive(observation, memory)
         mem.steps += 1
         action = None
-        for _ in range(12):   # operations that finish without acting hand over to the next one
+        for _ in range(400):   # operations that finish without acting hand over to the next one
             if mem.index < 0 or mem.op >= len(mem.ops) or mem.steps - mem.behaviour_start > cfg.behaviour_steps:
                 if mem.index >= 0 and mem.op < len(mem.ops):
                     mem = self._give_up(mem, "behaviour step limit")
