@@ -3,8 +3,9 @@
     python eval.py [--n 28] [--rows ROWS] [--workers N] [--subgoals] [--figures DIR] [--out results.json]
         the default job, with no data beyond the pip packages: the MoViLan agent on the embedded
         benchmark (episodes generated in ALFRED's 12 unseen rooms, seed 0, 4 per task type), Table 1
-        (SR, GC, PLW-SR, PLW-GC with 95% intervals) for the rows MoViLan, MoViLan + PerfectMap,
-        MoViLan + GTSeg, MoViLan (projection only); --subgoals adds Table 2.
+        (SR, GC, PLW-SR, PLW-GC with 95% intervals) for the rows MoViLan and MoViLan + PerfectMap
+        (--rows adds MoViLan + GTSeg, MoViLan (projection only), MoViLan + GTSeg + PerfectMap);
+        --subgoals adds Table 2.
     python eval.py --episodes ../shared/data/alfred/valid_seen.jsonl.gz [--sample N] [--rooms dev] ...
         the agent on ALFRED trajectories, every (trajectory, annotation) pair; --shard i/n runs one
         slice, --merge A.json B.json --out all.json recomputes every figure from the slices' records.
@@ -567,9 +568,10 @@ def mapping_figures(out_dir: Path, samples, refined, split, seed, cfg) -> list[s
 # ---------------------------------------------------------------------------------------
 ROWS = ("MoViLan", "MoViLan + PerfectMap", "MoViLan + GTSeg", "MoViLan (projection only)",
         "MoViLan + GTSeg + PerfectMap")
-DEFAULT_ROWS = ROWS[:4]
-"""The rows `python eval.py` prints; the last of ROWS (both ground-truth stand-ins: what the behaviours
-and the planner alone reach) is asked for with --rows."""
+DEFAULT_ROWS = ROWS[:2]
+"""The rows `python eval.py` prints (the paper's Table 1: the agent and its + PerfectMap ablation); the
+others come with --rows: + GTSeg, the projection-only map, and both ground-truth stand-ins at once (what
+the behaviours and the planner alone reach)."""
 PAPER_TABLE1 = {"MoViLan": {"success_rate": 0.37, "goal_condition_rate": 0.45},
                 "MoViLan + PerfectMap": {"success_rate": 0.60, "goal_condition_rate": 0.72}}
 SUBGOAL_TYPES = ("GotoLocation", "PickupObject", "PutObject", "ToggleObject", "HeatObject", "CoolObject",
