@@ -1235,9 +1235,20 @@ def label_similarity(words: list[str], names: list[str], encoder: SentenceEncode
     and class names ('Sofa', 'SideTable', written as words first) [MoViLan, label comparison]."""
     if not words or not names:
         return torch.zeros(len(words), len(names))
-    texts = [w.lower() for w in words] + [class_name_words(n) for n in names]
-    e = sentence_embeddings([template.format(t) for t in texts], encoder)
+    texts = [template.format(t) for t in [w.lower() for w in words] + [class_name_words(n) for n in names]]
+    if encoder is not None:
+        e = sentence_embeddings(texts, encoder)
+    else:  # the default encoder's embeddings are constants: each text is embedded once per process
+        new = [t for t in dict.fromkeys(texts) if t not in _LABEL_EMBEDDINGS]
+        if new:
+            _LABEL_EMBEDDINGS.update(zip(new, sentence_embeddings(new)))
+        e = torch.stack([_LABEL_EMBEDDINGS[t] for t in texts])
     return e[:len(words)] @ e[len(words):].T                           # (W, N)
+
+
+_LABEL_EMBEDDINGS: dict[str, torch.Tensor] = {}
+"""Text -> (384,) embedding by the default encoder, filled by label_similarity (the planner asks for the same
+class names many times)."""
 
 
 # ---------------------------------------------------------------------------------------

@@ -268,7 +268,12 @@ PART_WORDS = {"slice", "piece", "half", "wedge", "chunk", "loaf", "set", "bunch"
 
 
 def type_words(types):
-    """Every type's own names: its words ("butter knife"), joined ("butterknife"), lowercase."""
+    """Every type's own names: its words ("butter knife"), joined ("butterknife"), lowercase -> [types]."""
+    return _type_words(tuple(types))
+
+
+@lru_cache(maxsize=8)
+def _type_words(types):
     names = {}
     for t in types:
         words = split_camel(t)
@@ -287,51 +292,83 @@ def phrase_key(words):
 
 
 def similarity(a, b):
-    """How alike two names are, in [0, 1]: a plain string similarity (difflib) until the grounding
-    module's MiniLM label similarity is merged; one function so it can be swapped."""
+    """How alike two words are: the cosine of their pretrained all-MiniLM-L6-v2 embeddings, each word
+    embedded bare (models.label_similarity with the template "{}": relation words such as "grab" and
+    "take" are not objects in a room). models is imported here, not with planner."""
+    import models
+    return float(models.label_similarity([a], [b], template="{}")[0, 0])
+
+
+def string_similarity(a, b):
+    """A plain string similarity in [0, 1] (difflib), for comparing without the sentence encoder."""
     return difflib.SequenceMatcher(None, a, b).ratio()
 
 
-def name_candidates(words, role="object", graph=None, k=6, room=None):
+@lru_cache(maxsize=4096)
+def label_scores(phrase, types):
+    """{type: cosine} of a phrase that no name list knows against every house type's name
+    (models.label_similarity: MiniLM embeddings of "the <phrase> in the room" and of the type's words)."""
+    import models
+    return dict(zip(types, models.label_similarity([phrase], list(types))[0].tolist()))
+
+
+THING_PARTS = {"door", "doors", "handle", "lid", "tank", "knob", "button", "drain", "panel", "front", "inside"}
+"""Parts of a thing that stand for it ("the fridge door" -> the fridge); alone ("open the door") they name
+nothing and the context says which thing."""
+
+
+def name_candidates(words, role="object", graph=None, k=6, room=None, cfg=None):
     """Ranked house types (at most k) that the words of a target_obj / refinement_obj span (with its
     attributes) may name, with scores. role: "object" (what is picked up, heated, toggled...) or
-    "place" (where to go or put). Sources, strongest first: P(type | phrase) and P(type | head word)
-    mined from ALFRED's train annotations (graph["names"], see train.py graph), the hand-written NAMES
-    and the types' own words, then string similarity for words in no list."""
+    "place" (where to go or put).
+
+    A hierarchical estimate of P(type | phrase): the prior is the hand-written NAMES and the types' own
+    words on the longest suffix of the phrase they know ("small side table" -> "side table"), a type's
+    own name first; each suffix the mined table knows (graph["names"][role], P(type | phrase, kind of
+    room) mixed by P(kind | annotation), see train.py graph), from the head word to the whole phrase,
+    then updates it as counts n against cfg.name_pseudo_count pseudo-counts of what came before, so
+    phrases with many aligned uses follow the data ("knife" -> ButterKnife 53%, Knife 46% in ALFRED
+    train) and rare ones the lists. A phrase nothing knows gets the most similar type names by label
+    comparison (models.label_similarity, a softmax over cosines)."""
+    cfg = cfg or PlannerConfig()
     types = house_types(graph)
+    ws = phrase_key(words).split()
     own = type_words(types)
-    key = phrase_key(words)
-    if not key:
-        return []
-    head = key.split()[-1]
-    score = {}
-
-    def add(table, weight):
-        total = sum(table.values())
-        for t, n in table.items():
-            score[t] = score.get(t, 0.0) + weight * n / total
-
     mined = (graph or {}).get("names", {}).get(role, {})
+    whole = " ".join(ws)
+    if len(ws) > 1 and ws[-1] in THING_PARTS and not any(p in own or p in NAMES or p in mined for p in (
+            whole, whole.replace(" ", ""))):
+        ws = ws[:-1]  # "fridge door" -> "fridge"; "shower door" is a type
+    if not ws or ws == [w for w in ws if w in THING_PARTS]:
+        return []
+    suffixes = [" ".join(ws[i:]) for i in range(len(ws))]  # longest first
+    hand = {}
+    for phrase in suffixes:
+        for cand, weight in ((phrase, 1.0), (phrase.replace(" ", ""), 1.0)):
+            names = own.get(cand, []) + [t for t in NAMES.get(cand, ()) if t in types]
+            for rank, t in enumerate(dict.fromkeys(names)):
+                hand[t] = max(hand.get(t, 0.0), weight / (1 + rank))
+        if hand:
+            break
+    score = _norm1(hand)
     by_room = (graph or {}).get("names_by_room", {})
-    for phrase, weight in ((key, 1.0), (head, 0.5)):
-        if phrase not in mined or (phrase == head and head == key and weight < 1.0):
+    for phrase in reversed(suffixes):  # the head word first, the whole phrase last
+        if phrase not in mined:
             continue
         table = dict(mined[phrase])
+        n = sum(table.values())
         if room:  # P(type | phrase) = sum over room kinds of P(kind | annotation) P(type | phrase, kind)
             mix = {}
             for kind, p in room.items():
-                local = by_room.get(kind, {}).get(role, {}).get(phrase)
-                _add(mix, local or table, p)
+                for t, q in _norm1(by_room.get(kind, {}).get(role, {}).get(phrase) or table).items():
+                    mix[t] = mix.get(t, 0.0) + p * q
             table = mix
-        add(table, weight)
-    for cand, weight in ((key, 0.4), (key.replace(" ", ""), 0.4), (head, 0.2)):
-        hand = own.get(cand, []) + [t for t in NAMES.get(cand, ()) if t in types]  # a type's own name first
-        for rank, t in enumerate(dict.fromkeys(hand)):
-            score[t] = score.get(t, 0.0) + weight / (1 + rank)
-    if not score:
-        joined = key.replace(" ", "")
-        for t in types:
-            score[t] = 0.1 * max(similarity(joined, "".join(split_camel(t))), similarity(head, split_camel(t)[-1]))
+        q, a = _norm1(table), cfg.name_pseudo_count
+        score = {t: (n * q.get(t, 0.0) + a * score.get(t, 0.0)) / (n + a) for t in set(q) | set(score)} if score else q
+    if not score:  # a name in no list: the most similar type names (label comparison)
+        sims = label_scores(" ".join(ws), tuple(types))
+        top = max(sims.values())
+        score = {t: math.exp((s - top) / cfg.label_temperature) for t, s in sims.items()}
     ranked = sorted(score.items(), key=lambda kv: (-kv[1], kv[0]))
     return ranked[:k]
 
@@ -560,6 +597,16 @@ class PlannerConfig:
     """For GotoLocation: the place the next sentence acts on (its receptacle, the microwave of heat...)."""
     top: int = 6
     """Candidates kept per argument."""
+    name_pseudo_count: float = 3.0
+    """Pseudo-counts of the hand-written names (and of a phrase's shorter suffixes) against the aligned
+    uses mined for the phrase (name_candidates)."""
+    label_temperature: float = 0.05
+    """Softmax temperature over the cosines of label comparison for a name in no list (SimCSE's 0.05)."""
+
+
+def _norm1(scores):
+    total = sum(scores.values())
+    return {t: s / total for t, s in scores.items()} if total > 0 else {}
 
 
 def _norm(scores):
@@ -579,7 +626,7 @@ def _add(into, scores, weight, only=None):
 
 
 def _candidates(span, role, graph, cfg, room=None):
-    return dict(name_candidates(span[3], role, graph, cfg.top, room)) if span else {}
+    return dict(name_candidates(span[3], role, graph, cfg.top, room, cfg)) if span else {}
 
 
 def _pronoun(words, a, b):
@@ -821,7 +868,7 @@ def annotation_behaviours(goal_parse, step_parses, graph=None, cfg=PlannerConfig
     room = room_kind([p.words for p in [goal_parse, *step_parses] if p is not None], graph)
     if goal_parse is not None:
         for span in object_spans(goal_parse.words, goal_parse.slots) or keyword_spans(goal_parse.words, graph):
-            goal = _add(goal, dict(name_candidates(span[3], "object", graph, cfg.top, room)), 1.0)
+            goal = _add(goal, dict(name_candidates(span[3], "object", graph, cfg.top, room, cfg)), 1.0)
     state = {"held": {}, "last_object": {}, "last_place": {}, "room": room,
              "goal_states": goal_states(goal_parse.words) if goal_parse is not None else frozenset()}
     per_sentence = []
