@@ -315,6 +315,9 @@ def label_scores(phrase, types):
 THING_PARTS = {"door", "doors", "handle", "lid", "tank", "knob", "button", "drain", "panel", "front", "inside"}
 """Parts of a thing that stand for it ("the fridge door" -> the fridge); alone ("open the door") they name
 nothing and the context says which thing."""
+NO_THING = {"right", "left", "back", "room", "way", "wall", "side", "end", "corner", "middle", "center", "centre",
+            "area", "spot", "direction", "place", "location", "other", "opposite"}
+"""Words the slot model may tag as an object that name no thing of the house ("walk to the right")."""
 
 
 def name_candidates(words, role="object", graph=None, k=6, room=None, cfg=None):
@@ -339,8 +342,8 @@ def name_candidates(words, role="object", graph=None, k=6, room=None, cfg=None):
     if len(ws) > 1 and ws[-1] in THING_PARTS and not any(p in own or p in NAMES or p in mined for p in (
             whole, whole.replace(" ", ""))):
         ws = ws[:-1]  # "fridge door" -> "fridge"; "shower door" is a type
-    if not ws or ws == [w for w in ws if w in THING_PARTS]:
-        return []
+    if not ws or all(w in THING_PARTS | PART_WORDS | NO_THING for w in ws):
+        return []  # "the door", "the slice", "the right": the context says of what
     suffixes = [" ".join(ws[i:]) for i in range(len(ws))]  # longest first
     hand = {}
     for phrase in suffixes:
@@ -684,8 +687,8 @@ def _context_place(behaviour_record):
         return where
     if sub in ("HeatObject", "CoolObject", "CleanObject"):
         return {CONTAINER_OF[sub][0]: 1.0}
-    if sub in ("ToggleObject", "SliceObject"):
-        return objs[0]
+    if sub in ("ToggleObject", "SliceObject", "OpenObject", "CloseObject"):
+        return objs[0] if objs else {}
     return {}
 
 
@@ -716,6 +719,34 @@ def lies_on(graph, obj_type):
     return dict((graph or {}).get("lies_on", {}).get(obj_type, {}))
 
 
+def is_receptacle(type_name, graph=None):
+    """Whether ALFRED's plans ever put something on or in the type (the graph's node roles); without a
+    graph every type may be one."""
+    nodes = (graph or {}).get("nodes")
+    return not nodes or bool(nodes.get(type_name, {}).get("receptacle"))
+
+
+def _receptacle(place, place_span, spans, obj, state, graph, cfg):
+    """Where a put goes, and a note when not the place the sentence names first: a landmark (a type
+    nothing is ever put on, or the object itself: "next to the other phone") gives way to a receptacle
+    named after it ("... the lamp, on the night stand"), else to the receptacle opened before ("open
+    the fridge, put the egg on the top shelf"), else to the last place; so does no place at all."""
+    top = _ranked(place, 1)
+    landmark = bool(top) and (not is_receptacle(top[0], graph) or top == _ranked(obj, 1))
+    part = place_span is not None and singular(place_span[3][-1]) in PART_OF_PLACE | {"shelf", "rack"}
+    if landmark:
+        for s in spans:
+            if s[1] >= place_span[2]:
+                later = _candidates(s, "place", graph, cfg, state.get("room"))
+                if later and is_receptacle(_ranked(later, 1)[0], graph) and _ranked(later, 1) != _ranked(obj, 1):
+                    return later, "receptacle after the landmark"
+    if state.get("opened") and (landmark or part or not place):
+        return dict(state["opened"]), "opened"
+    if (landmark or not place) and state["last_place"]:
+        return dict(state["last_place"]), "last place"
+    return place, ""
+
+
 def _sentence_records(words, slots, intent, state, graph, cfg, goal):
     """Behaviour records of one sentence (dicts with score tables), updating the context state."""
     records = []
@@ -743,9 +774,10 @@ def _sentence_records(words, slots, intent, state, graph, cfg, goal):
             obj = dict((state["last_place"] if subgoal in ("OpenObject", "CloseObject", "ToggleObject") else None)
                        or state["last_object"])
             notes.append("last named")
-        if subgoal == "PutObject" and not place and state["last_place"]:
-            place = dict(state["last_place"])
-            notes.append("last place")
+        if subgoal == "PutObject":
+            place, why = _receptacle(place, place_span, spans, obj, state, graph, cfg)
+            if why:
+                notes.append(why)
         if goal:
             obj = _add(obj, goal, cfg.goal_weight, only=set(obj)) if obj else obj
             place = _add(place, goal, cfg.goal_weight, only=set(place)) if place else place
@@ -780,6 +812,10 @@ def _sentence_records(words, slots, intent, state, graph, cfg, goal):
             state["last_place"] = rec["scores"][0]
         elif subgoal in ("SliceObject", "ToggleObject", "OpenObject") and obj:
             state["last_object" if subgoal == "SliceObject" else "last_place"] = obj
+        if subgoal == "OpenObject" and obj:
+            state["opened"] = obj
+        elif subgoal in ("CloseObject", "GotoLocation"):
+            state["opened"] = {}
         if subgoal in ("HeatObject", "CoolObject", "CleanObject") and obj:
             state["last_object"] = obj
     return _compose(records, words, state.get("goal_states", frozenset()), held_before)
@@ -869,7 +905,7 @@ def annotation_behaviours(goal_parse, step_parses, graph=None, cfg=PlannerConfig
     if goal_parse is not None:
         for span in object_spans(goal_parse.words, goal_parse.slots) or keyword_spans(goal_parse.words, graph):
             goal = _add(goal, dict(name_candidates(span[3], "object", graph, cfg.top, room, cfg)), 1.0)
-    state = {"held": {}, "last_object": {}, "last_place": {}, "room": room,
+    state = {"held": {}, "last_object": {}, "last_place": {}, "opened": {}, "room": room,
              "goal_states": goal_states(goal_parse.words) if goal_parse is not None else frozenset()}
     per_sentence = []
     for p in step_parses:
