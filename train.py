@@ -706,7 +706,7 @@ def train_lingunet(out: Path, model_cfg, cfg: LingUNetTrainConfig, bank_dir: Pat
 
 @dataclass
 class GraphConfig:
-    per_trajectory: int = 1     # annotations parsed per trajectory (ALFRED has about 3; parsing is the cost)
+    per_trajectory: int = 3     # annotations parsed per trajectory (ALFRED has about 3: all of them)
     limit: int = 0              # trajectories at most, evenly spread (0: all of rooms('training'))
     min_count: int = 2          # a phrase enters the name table after this many aligned uses
     top_types: int = 5          # types kept per phrase
