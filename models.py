@@ -1224,18 +1224,25 @@ def sentence_embeddings(texts: list[str], encoder: SentenceEncoder | None = None
     return F.normalize(pooled, dim=-1)
 
 
-LABEL_TEMPLATE = "the {} in the room"
-"""Carrier phrase for words and names alike (ours; chosen on tests/alternative_names_dev.tsv over the bare
-word, "a photo of a {}" and "{}, a household object": a sentence encoder embeds a phrase better than a lone noun)."""
+LABEL_TEMPLATES = ("the {} in the room", "{}, a household object")
+"""Carrier phrases for words and names alike; a text's embedding is the normalised mean of its embeddings in
+each (ours: a sentence encoder embeds a phrase better than a lone noun). Chosen on lists that are not the
+shipped one: on tests/alternative_names_dev.tsv (40 rows) these two tie best alone (38/40; the bare word and
+"a photo of a {}" 37/40) and together (38/40); on 76 alternative names mined from ALFRED train annotations
+of rooms('training') (phrase -> its type in 80%+ of 20+ aligned uses, 3 random other types) the pair gets
+68/76 against 64-66/76 for any single phrase."""
 
 
 def label_similarity(words: list[str], names: list[str], encoder: SentenceEncoder | None = None,
-                     template: str = LABEL_TEMPLATE) -> torch.Tensor:
+                     template: str | tuple[str, ...] = LABEL_TEMPLATES) -> torch.Tensor:
     """(len(words), len(names)) cosine similarity between instruction words ('couch', 'end table')
-    and class names ('Sofa', 'SideTable', written as words first) [MoViLan, label comparison]."""
+    and class names ('Sofa', 'SideTable', written as words first) [MoViLan, label comparison], each
+    embedded in the carrier phrase(s) `template`."""
     if not words or not names:
         return torch.zeros(len(words), len(names))
-    texts = [template.format(t) for t in [w.lower() for w in words] + [class_name_words(n) for n in names]]
+    templates = (template,) if isinstance(template, str) else tuple(template)
+    items = [w.lower() for w in words] + [class_name_words(n) for n in names]
+    texts = [t.format(x) for x in items for t in templates]
     if encoder is not None:
         e = sentence_embeddings(texts, encoder)
     else:  # the default encoder's embeddings are constants: each text is embedded once per process
@@ -1243,6 +1250,7 @@ def label_similarity(words: list[str], names: list[str], encoder: SentenceEncode
         if new:
             _LABEL_EMBEDDINGS.update(zip(new, sentence_embeddings(new)))
         e = torch.stack([_LABEL_EMBEDDINGS[t] for t in texts])
+    e = F.normalize(e.view(len(items), len(templates), -1).mean(1), dim=-1)   # (W + N, 384)
     return e[:len(words)] @ e[len(words):].T                           # (W, N)
 
 
