@@ -469,6 +469,9 @@ def is_verb(words, slots, j):
             or words[j - 1] in ("and", "then", "to", "please", "now", "also", "next", "finally", "first"))
 
 
+DETERMINERS = {"the", "a", "an", "your", "its", "my", "his", "her", "their", "top", "this", "that", "which"}
+
+
 def clauses(words, slots):
     """Split a sentence at its actions: [(start, end)], each holding one verb (the first may hold none)."""
     starts = [0]
@@ -546,7 +549,8 @@ def clause_behaviour(words, slots, intent, a, b, graph=None):
         actions, _ = navigation_actions(ws)
         return "Look", "manip_0", [], {"actions": actions}
     if v == "turn" or v == "switch" or v == "toggle" or v in VERBS["ToggleObject"]:
-        on_off = [w for w in ws if w in ("on", "off")]
+        on_off = [w for k, w in enumerate(ws) if w in ("on", "off") and (
+            (k and ws[k - 1] == v) or k + 1 == len(ws) or ws[k + 1] not in DETERMINERS)]  # "turn on the lamp", not "on your right"
         directions = {"left", "right", "around", "back"} & nxt
         if on_off and (not directions or ws.index(on_off[0]) < min(ws.index(d) for d in directions)):
             return "ToggleObject", "manip_1" if spans else "manip_0", spans, {"toggle": on_off[0]}
@@ -892,6 +896,9 @@ def main_behaviour(behaviours):
     gotos = [b for b in behaviours if b.subgoal == "GotoLocation"]
     if gotos:
         return gotos[-1]
+    moves = [b for b in behaviours if b.subgoal in NAVIGATION_ONLY]  # "hold the cup and look down": the look
+    if moves:
+        return moves[0]
     return behaviours[0] if behaviours else Behaviour("NoOp", "", (), note="empty sentence")
 
 
