@@ -131,7 +131,6 @@ def horizon_actions(current, target):
 # cool with the fridge; clean in the sink with the faucet; put into a closed receptacle opens it
 # first) are expanded by `expand(behaviour, graph)` into steps; the agent may call it or do its own.
 # =============================================================================================
-import difflib
 import importlib.util
 import json
 import re
@@ -297,11 +296,6 @@ def similarity(a, b):
     "take" are not objects in a room). models is imported here, not with planner."""
     import models
     return float(models.label_similarity([a], [b], template="{}")[0, 0])
-
-
-def string_similarity(a, b):
-    """A plain string similarity in [0, 1] (difflib), for comparing without the sentence encoder."""
-    return difflib.SequenceMatcher(None, a, b).ratio()
 
 
 @lru_cache(maxsize=4096)
