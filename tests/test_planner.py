@@ -106,6 +106,41 @@ def test_names_map_every_house_type_to_itself_and_knife_to_both_knives():
     assert planner.name_candidates(["Slices", "of", "apple"])[0][0] == "Apple"
 
 
+def test_names_back_off_to_known_suffixes_parts_and_mined_counts():
+    assert planner.name_candidates(["small", "side", "table"])[0][0] == "SideTable"
+    assert planner.name_candidates(["fridge", "door"])[0][0] == "Fridge"
+    assert planner.name_candidates(["shower", "door"])[0][0] == "ShowerDoor"
+    assert planner.name_candidates(["door"]) == [] and planner.name_candidates(["slice"]) == []
+    many = {"types": planner.house_types(), "names": {"object": {"knife": {"ButterKnife": 60, "Knife": 40}}}}
+    few = {"types": planner.house_types(), "names": {"object": {"knife": {"Fork": 1}}}}
+    assert planner.name_candidates(["knife"], graph=many)[0][0] == "ButterKnife"  # the data outweighs the list
+    assert planner.name_candidates(["knife"], graph=few)[0][0] == "Knife"  # one use does not
+
+
+def test_put_goes_into_what_was_opened_and_past_a_landmark():
+    bs, = run_tree(P("open the fridge and put the egg on the top shelf",
+                     f"{ACT} - {TO} - {ACT} - {TO} {RR} - - {RO}"))
+    put = next(b for b in bs if b.subgoal == "PutObject")
+    assert put.objects[1][0] == "Fridge" and "opened" in put.note
+    graph = {"types": planner.house_types(), "nodes": {"Book": {"object": 5}, "Desk": {"receptacle": 3}}}
+    bs, = planner.annotation_behaviours(None, [P("put the book beside the other book on the desk",
+                                                  f"{ACT} - {TO} {RR} - - {RO} {RR} - {RO}")], graph)
+    assert bs[0].objects[1][0] == "Desk" and "landmark" in bs[0].note
+
+
+def test_turn_to_a_place_on_your_right_is_no_toggle():
+    bs, = run_tree(P("turn to the sink on your right", f"{NAV} - - {TO} - - {DESC}", "navigation"))
+    assert planner.main_behaviour(bs).subgoal == "GotoLocation"
+
+
+def test_words_in_no_list_go_through_label_comparison():
+    import models
+    assert planner.similarity("cut", "slice") > planner.similarity("cut", "left")
+    types = planner.house_types()
+    sims = models.label_similarity(["dustbin"], types)[0]
+    assert planner.name_candidates(["dustbin"])[0][0] == types[int(sims.argmax())]
+
+
 def test_normalise_splits_punctuation_off_alfred_words():
     assert planner.normalise("Put the Bowl, then walk to the counter.") == "put the bowl then walk to the counter"
 
