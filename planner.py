@@ -131,7 +131,6 @@ def horizon_actions(current, target):
 # cool with the fridge; clean in the sink with the faucet; put into a closed receptacle opens it
 # first) are expanded by `expand(behaviour, graph)` into steps; the agent may call it or do its own.
 # =============================================================================================
-import difflib
 import importlib.util
 import json
 import re
@@ -268,7 +267,12 @@ PART_WORDS = {"slice", "piece", "half", "wedge", "chunk", "loaf", "set", "bunch"
 
 
 def type_words(types):
-    """Every type's own names: its words ("butter knife"), joined ("butterknife"), lowercase."""
+    """Every type's own names: its words ("butter knife"), joined ("butterknife"), lowercase -> [types]."""
+    return _type_words(tuple(types))
+
+
+@lru_cache(maxsize=8)
+def _type_words(types):
     names = {}
     for t in types:
         words = split_camel(t)
@@ -287,51 +291,81 @@ def phrase_key(words):
 
 
 def similarity(a, b):
-    """How alike two names are, in [0, 1]: a plain string similarity (difflib) until the grounding
-    module's MiniLM label similarity is merged; one function so it can be swapped."""
-    return difflib.SequenceMatcher(None, a, b).ratio()
+    """How alike two words are: the cosine of their pretrained all-MiniLM-L6-v2 embeddings, each word
+    embedded bare (models.label_similarity with the template "{}": relation words such as "grab" and
+    "take" are not objects in a room). models is imported here, not with planner."""
+    import models
+    return float(models.label_similarity([a], [b], template="{}")[0, 0])
 
 
-def name_candidates(words, role="object", graph=None, k=6, room=None):
+@lru_cache(maxsize=4096)
+def label_scores(phrase, types):
+    """{type: cosine} of a phrase that no name list knows against every house type's name
+    (models.label_similarity: MiniLM embeddings of "the <phrase> in the room" and of the type's words)."""
+    import models
+    return dict(zip(types, models.label_similarity([phrase], list(types))[0].tolist()))
+
+
+THING_PARTS = {"door", "doors", "handle", "lid", "tank", "knob", "button", "drain", "panel", "front", "inside"}
+"""Parts of a thing that stand for it ("the fridge door" -> the fridge); alone ("open the door") they name
+nothing and the context says which thing."""
+NO_THING = {"right", "left", "back", "room", "way", "wall", "side", "end", "corner", "middle", "center", "centre",
+            "area", "spot", "direction", "place", "location", "other", "opposite"}
+"""Words the slot model may tag as an object that name no thing of the house ("walk to the right")."""
+
+
+def name_candidates(words, role="object", graph=None, k=6, room=None, cfg=None):
     """Ranked house types (at most k) that the words of a target_obj / refinement_obj span (with its
     attributes) may name, with scores. role: "object" (what is picked up, heated, toggled...) or
-    "place" (where to go or put). Sources, strongest first: P(type | phrase) and P(type | head word)
-    mined from ALFRED's train annotations (graph["names"], see train.py graph), the hand-written NAMES
-    and the types' own words, then string similarity for words in no list."""
+    "place" (where to go or put).
+
+    A hierarchical estimate of P(type | phrase): the prior is the hand-written NAMES and the types' own
+    words on the longest suffix of the phrase they know ("small side table" -> "side table"), a type's
+    own name first; each suffix the mined table knows (graph["names"][role], P(type | phrase, kind of
+    room) mixed by P(kind | annotation), see train.py graph), from the head word to the whole phrase,
+    then updates it as counts n against cfg.name_pseudo_count pseudo-counts of what came before, so
+    phrases with many aligned uses follow the data ("knife" -> ButterKnife 53%, Knife 46% in ALFRED
+    train) and rare ones the lists. A phrase nothing knows gets the most similar type names by label
+    comparison (models.label_similarity, a softmax over cosines)."""
+    cfg = cfg or PlannerConfig()
     types = house_types(graph)
+    ws = phrase_key(words).split()
     own = type_words(types)
-    key = phrase_key(words)
-    if not key:
-        return []
-    head = key.split()[-1]
-    score = {}
-
-    def add(table, weight):
-        total = sum(table.values())
-        for t, n in table.items():
-            score[t] = score.get(t, 0.0) + weight * n / total
-
     mined = (graph or {}).get("names", {}).get(role, {})
+    whole = " ".join(ws)
+    if len(ws) > 1 and ws[-1] in THING_PARTS and not any(p in own or p in NAMES or p in mined for p in (
+            whole, whole.replace(" ", ""))):
+        ws = ws[:-1]  # "fridge door" -> "fridge"; "shower door" is a type
+    if not ws or all(w in THING_PARTS | PART_WORDS | NO_THING for w in ws):
+        return []  # "the door", "the slice", "the right": the context says of what
+    suffixes = [" ".join(ws[i:]) for i in range(len(ws))]  # longest first
+    hand = {}
+    for phrase in suffixes:
+        for cand, weight in ((phrase, 1.0), (phrase.replace(" ", ""), 1.0)):
+            names = own.get(cand, []) + [t for t in NAMES.get(cand, ()) if t in types]
+            for rank, t in enumerate(dict.fromkeys(names)):
+                hand[t] = max(hand.get(t, 0.0), weight / (1 + rank))
+        if hand:
+            break
+    score = _norm1(hand)
     by_room = (graph or {}).get("names_by_room", {})
-    for phrase, weight in ((key, 1.0), (head, 0.5)):
-        if phrase not in mined or (phrase == head and head == key and weight < 1.0):
+    for phrase in reversed(suffixes):  # the head word first, the whole phrase last
+        if phrase not in mined:
             continue
         table = dict(mined[phrase])
+        n = sum(table.values())
         if room:  # P(type | phrase) = sum over room kinds of P(kind | annotation) P(type | phrase, kind)
             mix = {}
             for kind, p in room.items():
-                local = by_room.get(kind, {}).get(role, {}).get(phrase)
-                _add(mix, local or table, p)
+                for t, q in _norm1(by_room.get(kind, {}).get(role, {}).get(phrase) or table).items():
+                    mix[t] = mix.get(t, 0.0) + p * q
             table = mix
-        add(table, weight)
-    for cand, weight in ((key, 0.4), (key.replace(" ", ""), 0.4), (head, 0.2)):
-        hand = own.get(cand, []) + [t for t in NAMES.get(cand, ()) if t in types]  # a type's own name first
-        for rank, t in enumerate(dict.fromkeys(hand)):
-            score[t] = score.get(t, 0.0) + weight / (1 + rank)
-    if not score:
-        joined = key.replace(" ", "")
-        for t in types:
-            score[t] = 0.1 * max(similarity(joined, "".join(split_camel(t))), similarity(head, split_camel(t)[-1]))
+        q, a = _norm1(table), cfg.name_pseudo_count
+        score = {t: (n * q.get(t, 0.0) + a * score.get(t, 0.0)) / (n + a) for t in set(q) | set(score)} if score else q
+    if not score:  # a name in no list: the most similar type names (label comparison)
+        sims = label_scores(" ".join(ws), tuple(types))
+        top = max(sims.values())
+        score = {t: math.exp((s - top) / cfg.label_temperature) for t, s in sims.items()}
     ranked = sorted(score.items(), key=lambda kv: (-kv[1], kv[0]))
     return ranked[:k]
 
@@ -429,6 +463,9 @@ def is_verb(words, slots, j):
             or words[j - 1] in ("and", "then", "to", "please", "now", "also", "next", "finally", "first"))
 
 
+DETERMINERS = {"the", "a", "an", "your", "its", "my", "his", "her", "their", "top", "this", "that", "which"}
+
+
 def clauses(words, slots):
     """Split a sentence at its actions: [(start, end)], each holding one verb (the first may hold none)."""
     starts = [0]
@@ -506,7 +543,8 @@ def clause_behaviour(words, slots, intent, a, b, graph=None):
         actions, _ = navigation_actions(ws)
         return "Look", "manip_0", [], {"actions": actions}
     if v == "turn" or v == "switch" or v == "toggle" or v in VERBS["ToggleObject"]:
-        on_off = [w for w in ws if w in ("on", "off")]
+        on_off = [w for k, w in enumerate(ws) if w in ("on", "off") and (
+            (k and ws[k - 1] == v) or k + 1 == len(ws) or ws[k + 1] not in DETERMINERS)]  # "turn on the lamp", not "on your right"
         directions = {"left", "right", "around", "back"} & nxt
         if on_off and (not directions or ws.index(on_off[0]) < min(ws.index(d) for d in directions)):
             return "ToggleObject", "manip_1" if spans else "manip_0", spans, {"toggle": on_off[0]}
@@ -560,6 +598,16 @@ class PlannerConfig:
     """For GotoLocation: the place the next sentence acts on (its receptacle, the microwave of heat...)."""
     top: int = 6
     """Candidates kept per argument."""
+    name_pseudo_count: float = 3.0
+    """Pseudo-counts of the hand-written names (and of a phrase's shorter suffixes) against the aligned
+    uses mined for the phrase (name_candidates)."""
+    label_temperature: float = 0.05
+    """Softmax temperature over the cosines of label comparison for a name in no list (SimCSE's 0.05)."""
+
+
+def _norm1(scores):
+    total = sum(scores.values())
+    return {t: s / total for t, s in scores.items()} if total > 0 else {}
 
 
 def _norm(scores):
@@ -579,7 +627,7 @@ def _add(into, scores, weight, only=None):
 
 
 def _candidates(span, role, graph, cfg, room=None):
-    return dict(name_candidates(span[3], role, graph, cfg.top, room)) if span else {}
+    return dict(name_candidates(span[3], role, graph, cfg.top, room, cfg)) if span else {}
 
 
 def _pronoun(words, a, b):
@@ -637,8 +685,8 @@ def _context_place(behaviour_record):
         return where
     if sub in ("HeatObject", "CoolObject", "CleanObject"):
         return {CONTAINER_OF[sub][0]: 1.0}
-    if sub in ("ToggleObject", "SliceObject"):
-        return objs[0]
+    if sub in ("ToggleObject", "SliceObject", "OpenObject", "CloseObject"):
+        return objs[0] if objs else {}
     return {}
 
 
@@ -669,6 +717,34 @@ def lies_on(graph, obj_type):
     return dict((graph or {}).get("lies_on", {}).get(obj_type, {}))
 
 
+def is_receptacle(type_name, graph=None):
+    """Whether ALFRED's plans ever put something on or in the type (the graph's node roles); without a
+    graph every type may be one."""
+    nodes = (graph or {}).get("nodes")
+    return not nodes or bool(nodes.get(type_name, {}).get("receptacle"))
+
+
+def _receptacle(place, place_span, spans, obj, state, graph, cfg):
+    """Where a put goes, and a note when not the place the sentence names first: a landmark (a type
+    nothing is ever put on, or the object itself: "next to the other phone") gives way to a receptacle
+    named after it ("... the lamp, on the night stand"), else to the receptacle opened before ("open
+    the fridge, put the egg on the top shelf"), else to the last place; so does no place at all."""
+    top = _ranked(place, 1)
+    landmark = bool(top) and (not is_receptacle(top[0], graph) or top == _ranked(obj, 1))
+    part = place_span is not None and singular(place_span[3][-1]) in PART_OF_PLACE | {"shelf", "rack"}
+    if landmark:
+        for s in spans:
+            if s[1] >= place_span[2]:
+                later = _candidates(s, "place", graph, cfg, state.get("room"))
+                if later and is_receptacle(_ranked(later, 1)[0], graph) and _ranked(later, 1) != _ranked(obj, 1):
+                    return later, "receptacle after the landmark"
+    if state.get("opened") and (landmark or part or not place):
+        return dict(state["opened"]), "opened"
+    if (landmark or not place) and state["last_place"]:
+        return dict(state["last_place"]), "last place"
+    return place, ""
+
+
 def _sentence_records(words, slots, intent, state, graph, cfg, goal):
     """Behaviour records of one sentence (dicts with score tables), updating the context state."""
     records = []
@@ -696,9 +772,10 @@ def _sentence_records(words, slots, intent, state, graph, cfg, goal):
             obj = dict((state["last_place"] if subgoal in ("OpenObject", "CloseObject", "ToggleObject") else None)
                        or state["last_object"])
             notes.append("last named")
-        if subgoal == "PutObject" and not place and state["last_place"]:
-            place = dict(state["last_place"])
-            notes.append("last place")
+        if subgoal == "PutObject":
+            place, why = _receptacle(place, place_span, spans, obj, state, graph, cfg)
+            if why:
+                notes.append(why)
         if goal:
             obj = _add(obj, goal, cfg.goal_weight, only=set(obj)) if obj else obj
             place = _add(place, goal, cfg.goal_weight, only=set(place)) if place else place
@@ -733,6 +810,10 @@ def _sentence_records(words, slots, intent, state, graph, cfg, goal):
             state["last_place"] = rec["scores"][0]
         elif subgoal in ("SliceObject", "ToggleObject", "OpenObject") and obj:
             state["last_object" if subgoal == "SliceObject" else "last_place"] = obj
+        if subgoal == "OpenObject" and obj:
+            state["opened"] = obj
+        elif subgoal in ("CloseObject", "GotoLocation"):
+            state["opened"] = {}
         if subgoal in ("HeatObject", "CoolObject", "CleanObject") and obj:
             state["last_object"] = obj
     return _compose(records, words, state.get("goal_states", frozenset()), held_before)
@@ -809,6 +890,9 @@ def main_behaviour(behaviours):
     gotos = [b for b in behaviours if b.subgoal == "GotoLocation"]
     if gotos:
         return gotos[-1]
+    moves = [b for b in behaviours if b.subgoal in NAVIGATION_ONLY]  # "hold the cup and look down": the look
+    if moves:
+        return moves[0]
     return behaviours[0] if behaviours else Behaviour("NoOp", "", (), note="empty sentence")
 
 
@@ -821,8 +905,8 @@ def annotation_behaviours(goal_parse, step_parses, graph=None, cfg=PlannerConfig
     room = room_kind([p.words for p in [goal_parse, *step_parses] if p is not None], graph)
     if goal_parse is not None:
         for span in object_spans(goal_parse.words, goal_parse.slots) or keyword_spans(goal_parse.words, graph):
-            goal = _add(goal, dict(name_candidates(span[3], "object", graph, cfg.top, room)), 1.0)
-    state = {"held": {}, "last_object": {}, "last_place": {}, "room": room,
+            goal = _add(goal, dict(name_candidates(span[3], "object", graph, cfg.top, room, cfg)), 1.0)
+    state = {"held": {}, "last_object": {}, "last_place": {}, "opened": {}, "room": room,
              "goal_states": goal_states(goal_parse.words) if goal_parse is not None else frozenset()}
     per_sentence = []
     for p in step_parses:
