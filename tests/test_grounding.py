@@ -70,7 +70,7 @@ def test_left_of_follows_the_centre_points():
 @pytest.mark.skipif(not HAS_HOUSE, reason="the house's data packages are not installed")
 def test_generated_expressions_agree_with_the_frames():
     from house import grounding_data as G
-    ex = list(G.examples("training", 40, seed=3, size=120))
+    ex = list(G.examples("training", 120, seed=3, size=120))   # layouts vary a lot: a third over many frames
     assert sum(len(e.candidates) > 1 for e in ex) >= len(ex) / 3
     checked = 0
     for e in ex:
