@@ -1038,10 +1038,14 @@ class PerceptionFrame(NamedTuple):
     room: int
 
 
-def perception_frames(split: str, n: int, seed: int, frames_per_layout: int = 6, size: int | None = None):
+def perception_frames(split: str, n: int, seed: int, frames_per_layout: int = 6, size: int | None = None,
+                      aim_p: float = 0.0):
     """Yield n PerceptionFrames from rooms(split): per layout a random room, the generator's
     random placement of the pickupable objects (tasks.placed_objects), then frames_per_layout
     random reachable positions, headings (0/90/180/270) and ALFRED horizons (-30..60 by 15).
+    With probability aim_p (training only; 0 for the evaluation) a frame is aimed at a random
+    pickupable object instead: from a reachable position 0.5-1.5 m away, the heading and horizon
+    nearest to it (random poses mostly face walls and show few small objects).
     Frames are ALFRED's (300x300, fov 60) unless `size` says otherwise (tests)."""
     import random
     import numpy as np
@@ -1056,14 +1060,37 @@ def perception_frames(split: str, n: int, seed: int, frames_per_layout: int = 6,
         _, objects = tasks.placed_objects(rng, room, cfg)
         house = sim.alfred_house(f"FloorPlan{room}", objects=objects, size=size)
         types = [o["objectType"] for o in house.objects] + ["Floor", "Ceiling", "Wall"]
+        small = [o["position"] for o in house.objects if o.get("pickupable")]
         for _ in range(min(frames_per_layout, n - made)):
             x, z = house.reachable[rng.randrange(len(house.reachable))]
+            rotation, horizon = rng.choice([0, 90, 180, 270]), rng.choice(horizons)
+            if aim_p and small and rng.random() < aim_p:
+                x, z, rotation, horizon = aimed_pose(house.reachable, small[rng.randrange(len(small))],
+                                                     scene.AGENT_Y + house.camera_height, horizons, rng)
             house.apply({"action": "TeleportFull", "x": float(x), "y": scene.AGENT_Y, "z": float(z),
-                         "rotation": rng.choice([0, 90, 180, 270]), "horizon": rng.choice(horizons)})
+                         "rotation": rotation, "horizon": horizon})
             depth, entity, rgb = house.frames()
             near = house.visibility(entity, depth)
             yield PerceptionFrame(rgb, depth, entity.astype(np.int32), types, np.nonzero(near > 0)[0], room)
             made += 1
+
+
+def aimed_pose(reachable, target: dict, eye_y: float, horizons: list, rng):
+    """A reachable (x, z) 0.5-1.5 m from `target` (a position {x, y, z}; the nearest 8 positions if
+    none is), the heading of 0/90/180/270 nearest to the target's bearing and the horizon of
+    `horizons` nearest to its elevation: (x, z, rotation, horizon)."""
+    import math
+    import numpy as np
+    dx, dz = target["x"] - reachable[:, 0], target["z"] - reachable[:, 1]
+    dist = np.hypot(dx, dz)
+    near = np.nonzero((dist >= 0.5) & (dist <= 1.5))[0]
+    if not len(near):
+        near = np.argsort(dist)[:8]
+    i = int(near[rng.randrange(len(near))])
+    bearing = math.degrees(math.atan2(dx[i], dz[i]))                  # 0 looks along +z, 90 along +x
+    pitch = math.degrees(math.atan2(eye_y - target["y"], max(dist[i], 1e-3)))  # positive looks down
+    horizon = min(horizons, key=lambda h: abs(h - pitch))
+    return float(reachable[i, 0]), float(reachable[i, 1]), int(round(bearing / 90.0)) % 4 * 90, horizon
 
 
 @dataclass

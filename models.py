@@ -988,12 +988,12 @@ def load_efficientnet_lite0(model: EfficientNetLite0, path: Path | None = None) 
 
 # =======================================================================================
 # Segmentation U-Net [Ronneberger et al. 2015; MoViLan Sec. 3.1: the instance segmentation
-# "estimated using UNet" from RGB]: the EfficientNet-Lite0 encoder at a reduced input size,
-# a decoder that upsamples x2 and joins the encoder map of each stride (32 -> 16 -> 8 -> 4), and
-# a per-pixel head at half the frame's resolution that joins the last skip (stride 2) and a
-# stride-2 stem on the full frame, so edges of small objects come from the full-resolution
-# colours. The head is per pixel (1x1), so training can score sampled pixels only.
-# Output: a class per pixel.
+# "estimated using UNet" from RGB]: the EfficientNet-Lite0 encoder at a reduced input size, a
+# decoder that upsamples x2 and joins the encoder map of each stride (32 -> 16 -> 8 -> 4), and a
+# per-pixel head at half the frame's resolution that joins the last skip (stride 2) and a stride-2
+# stem on the full frame, so edges of small objects come from the full-resolution colours. The
+# head is per pixel (1x1), so training can score sampled pixels only (and the decoder runs at
+# stride 4 at most, 56x fewer pixels than the frame). Output: a class per pixel.
 # =======================================================================================
 
 @dataclass
@@ -1004,7 +1004,7 @@ class SegmentationUNetConfig:
     encoder_size: int = 160
     """The frame is resized to encoder_size x encoder_size for the backbone (ours, by measurement:
     the backbone at 300x300 alone costs more than the 40 ms budget on one core)."""
-    decoder_channels: tuple = (96, 64, 48)
+    decoder_channels: tuple = (96, 64, 32)
     """Channels after joining the encoder maps at strides 16, 8, 4 of the encoder input (the
     stride-2 map joins in the head)."""
     image_channels: int = 16
@@ -1070,10 +1070,10 @@ class SegmentationUNet(nn.Module):
             return self.backbone.features(small)
 
     def decode(self, feats: list[torch.Tensor]) -> torch.Tensor:
-        """The U-Net decoder: deepest map up x2 at a time, joined with each skip -> (B, 48, S/4, S/4)."""
+        """The U-Net decoder: deepest map up x2 at a time, joined with each skip -> (B, 32, S/4, S/4)."""
         h = feats[4]                                                           # (B, 320, S/32, S/32)
         for up, skip in zip(self.up, feats[3:0:-1]):
-            h = up(h, skip)                                                    # ... (B, 48, S/4, S/4)
+            h = up(h, skip)                                                    # ... (B, 32, S/4, S/4)
         return h
 
     def stem_input(self, rgb: torch.Tensor) -> torch.Tensor:
@@ -1085,11 +1085,11 @@ class SegmentationUNet(nn.Module):
 
     def head_input(self, rgb: torch.Tensor) -> torch.Tensor:
         """What the per-pixel head reads at half the frame's resolution: the decoder's map and the
-        stride-2 skip, upsampled, and the image stem: (B, 48 + 16 + 16, ceil(H/2), ceil(W/2))."""
+        stride-2 skip, upsampled, and the image stem: (B, 32 + 16 + 16, ceil(H/2), ceil(W/2))."""
         image = self.image_stem(self.stem_input(rgb))                         # (B, 16, H/2, W/2)
         feats = self.encode(rgb)
         up = [F.interpolate(m, size=image.shape[-2:], mode="bilinear", align_corners=False)
-              for m in (self.decode(feats), feats[0])]
+              for m in (self.decode(feats), feats[0])]                         # (B, 32 | 16, H/2, W/2)
         return torch.cat(up + [image], 1)
 
     def logits(self, rgb: torch.Tensor) -> torch.Tensor:
@@ -1101,26 +1101,28 @@ class SegmentationUNet(nn.Module):
         """The logits of `logits` at N half-resolution pixels per frame, points (B, N, 2) as
         (row, column), computed at those pixels only: (B, K, N). The head and the stem's output
         pixels are independent per pixel, so a training step may score a few sampled pixels
-        (train.py seg) at the cost of those; `feats`: the encoder's maps, if already computed."""
-        x = self.stem_input(rgb)                                               # (B, 6, H, W)
-        hh, ww = -(-x.shape[2] // 2), -(-x.shape[3] // 2)
+        (train.py seg) at the cost of those; rgb may be uint8; `feats`: the encoder's maps, if
+        already computed."""
+        b, _, h, w = rgb.shape
+        hh, ww = -(-h // 2), -(-w // 2)
         rows, cols = points[..., 0], points[..., 1]                            # (B, N)
-        feats = feats if feats is not None else self.encode(rgb)
+        feats = feats if feats is not None else self.encode(rgb.float())
         # Bilinear with border padding at the half-resolution pixel centres in grid_sample's
         # [-1, 1] coordinates is F.interpolate(align_corners=False) there.
-        grid = torch.stack([(2 * cols + 1) / ww - 1, (2 * rows + 1) / hh - 1], -1)[:, :, None].to(x.dtype)
+        grid = torch.stack([(2 * cols + 1) / ww - 1, (2 * rows + 1) / hh - 1], -1)[:, :, None].float()
         up = [F.grid_sample(m, grid, mode="bilinear", padding_mode="border", align_corners=False)
-              for m in (self.decode(feats), feats[0])]                         # (B, C, N, 1) each
-        # Image stem: its 3x3 stride-2 window at each point, as a matmul with the conv's weights.
-        conv = self.image_stem[0]
-        xp = F.pad(x, [1, 1 + 2 * ww - x.shape[3], 1, 1 + 2 * hh - x.shape[2]])  # (B, 6, 2hh+2, 2ww+2)
-        d = torch.arange(3)
+              for m in (self.decode(feats), feats[0])]                         # (B, 32 | 16, N, 1)
+        # Image stem: its 3x3 stride-2 window at each point (zero outside the frame, the conv's
+        # padding), as a matmul with the conv's weights; only the window's pixels are transformed.
+        d = torch.arange(3) - 1
         pr = (2 * rows)[..., None, None] + d[:, None]                          # (B, N, 3, 1)
         pc = (2 * cols)[..., None, None] + d[None, :]                          # (B, N, 1, 3)
-        flat = (pr * xp.shape[3] + pc).flatten(1)                              # (B, N * 9)
-        patches = xp.flatten(2).gather(2, flat[:, None].expand(-1, 6, -1))    # (B, 6, N * 9)
-        patches = patches.view(x.shape[0], 6, -1, 9).permute(0, 1, 3, 2).flatten(1, 2)  # (B, 54, N)
-        image = (conv.weight.flatten(1) @ patches)[..., None]                  # (B, 16, N, 1)
+        inside = ((pr >= 0) & (pr < h) & (pc >= 0) & (pc < w)).flatten(1)      # (B, N * 9)
+        flat = (pr.clamp(0, h - 1) * w + pc.clamp(0, w - 1)).flatten(1)        # (B, N * 9)
+        pixels = rgb.flatten(2).gather(2, flat[:, None].expand(-1, 3, -1))     # (B, 3, N * 9)
+        x = self.stem_input(pixels[..., None])[..., 0] * inside[:, None]       # (B, 6, N * 9)
+        patches = x.view(b, 6, -1, 9).permute(0, 1, 3, 2).flatten(1, 2)        # (B, 54, N)
+        image = (self.image_stem[0].weight.flatten(1) @ patches)[..., None]    # (B, 16, N, 1)
         image = self.image_stem[2](self.image_stem[1](image))
         return self.head(torch.cat(up + [image], 1))[..., 0]                   # (B, K, N)
 
@@ -1134,10 +1136,12 @@ class SegmentationUNet(nn.Module):
         each pixel repeated 2x2 (cheaper than upsampling K logit maps; differs only on borders)."""
         h, w = rgb.shape[-2:]
         hidden = self.head[0](self.head_input(rgb))                            # (B, 48, H/2, W/2)
-        # The last 1x1 convolution as a matmul with the classes last, where max is fast on a CPU.
+        # The last 1x1 convolution as a matmul with the classes last (contiguous), where the
+        # max over classes is fast on a CPU.
         out = self.head[1]
-        logits = hidden.permute(0, 2, 3, 1) @ out.weight[:, :, 0, 0].T + out.bias  # (B, H/2, W/2, K)
-        ids = logits.max(-1).indices                                           # (B, H/2, W/2)
+        pixels = hidden.permute(0, 2, 3, 1).contiguous()                       # (B, H/2, W/2, 48)
+        logits = torch.addmm(out.bias, pixels.view(-1, pixels.shape[-1]), out.weight[:, :, 0, 0].T)
+        ids = logits.max(-1).indices.view(pixels.shape[:3])                    # (B, H/2, W/2)
         return ids.repeat_interleave(2, 1).repeat_interleave(2, 2)[:, :h, :w]
 
     def decoder_state_dict(self) -> dict:

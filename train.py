@@ -331,55 +331,51 @@ def gcn_val(model, x: torch.Tensor, y: torch.Tensor) -> dict:
 
 @dataclass
 class SegTrainConfig:
-    steps: int = 4000         # optimiser steps at most
+    steps: int = 20000        # optimiser steps at most
     minutes: float = 13.0     # ... or stop when this much time has passed (the issue's budget: 15 min)
     batch_size: int = 16      # frames per step, drawn from the replay buffer
-    new_frames: int = 2       # frames rendered (and encoded) per step into the buffer
-    buffer: int = 1200        # frames kept (encoder maps in fp16): each is trained on ~batch/new times
+    new_frames: int = 4       # frames rendered (and encoded) per step into the buffer
+    buffer: int = 2500        # frames kept (encoder maps in fp16): each is trained on ~batch/new times
     lr: float = 5e-3          # AdamW, decayed linearly to 0 over steps or minutes, whichever ends first
     weight_decay: float = 1e-4
     jitter_p: float = 0.5     # share of frames drawn with appearance jitter (eval.JitterConfig)
     frames_per_layout: int = 6  # frames rendered per random object placement
     points: int = 1024        # half-resolution pixels scored per frame: half uniform, half class-balanced
-    object_p: float = 0.8     # share of frames redrawn (up to 8 poses) until a pickupable object shows
-    object_pixels: int = 40   # ... with at least this many pixels (random poses mostly face walls)
+    aim_p: float = 0.5        # share of frames aimed at a pickupable object (eval.perception_frames)
     dev_frames: int = 40      # frames of rooms('dev') scored at the end (pixel accuracy, mIoU)
     frame_size: int = 0       # frame side; 0: ALFRED's 300 (smaller for smoke tests)
     seed: int = 0
 
 
-class BufferedFrame(NamedTuple):
-    feats: list               # the frozen encoder's maps (C_i, h_i, w_i), fp16
-    rgb: torch.Tensor         # (3, H, W) uint8, as the model saw it (jittered or not)
-    labels: torch.Tensor      # (ceil(H/2), ceil(W/2)) int16 class ids
+class SegBuffer(NamedTuple):
+    """The replay buffer, preallocated: slot i holds one frame."""
+    feats: list               # the frozen encoder's maps [(N, C_i, h_i, w_i)], fp16
+    rgb: torch.Tensor         # (N, 3, H, W) uint8, as the model saw it (jittered or not)
+    labels: torch.Tensor      # (N, ceil(H/2), ceil(W/2)) int64 class ids
+    filled: list              # [number of slots filled]
 
 
-def render_into(buffer, model, frames, classes, small, rng, cfg: SegTrainConfig) -> None:
-    """Render cfg.new_frames frames (jittered with probability cfg.jitter_p; with probability
-    cfg.object_p one showing a pickupable object), encode them in one batch and add them to the
-    buffer, replacing random old ones beyond cfg.buffer."""
+def render_into(buffer: SegBuffer, model, frames, classes, rng, cfg: SegTrainConfig) -> None:
+    """Render cfg.new_frames frames (jittered with probability cfg.jitter_p), encode them in one
+    batch and put them in free slots of the buffer, or over random old ones once it is full."""
     import numpy as np
     from eval import appearance_jitter, class_labels
     rgbs, labels = [], []
     for _ in range(cfg.new_frames):
         f = next(frames)
-        if rng.random() < cfg.object_p:
-            for _ in range(8):
-                pixels = np.bincount(f.entity.ravel(), minlength=len(f.entity_types))
-                if any(n >= cfg.object_pixels and t in small for n, t in zip(pixels, f.entity_types)):
-                    break
-                f = next(frames)
         rgbs.append(appearance_jitter(f.rgb, f.entity, rng) if rng.random() < cfg.jitter_p else f.rgb)
-        labels.append(torch.from_numpy(class_labels(f, classes)[::2, ::2].astype(np.int16)))
+        labels.append(torch.from_numpy(class_labels(f, classes)[::2, ::2]))
     x = torch.from_numpy(np.stack(rgbs)).permute(0, 3, 1, 2)                 # (n, 3, H, W) uint8
     with torch.no_grad():
         feats = model.encode(x.float())
-    for i in range(len(rgbs)):
-        item = BufferedFrame([f[i].half() for f in feats], x[i], labels[i])
-        if len(buffer) < cfg.buffer:
-            buffer.append(item)
-        else:
-            buffer[int(rng.integers(len(buffer)))] = item
+    n, size = buffer.filled[0], len(buffer.rgb)
+    slots = torch.arange(n, min(n + len(rgbs), size))
+    slots = torch.cat([slots, torch.from_numpy(rng.integers(size, size=len(rgbs) - len(slots)))])
+    buffer.filled[0] = min(n + len(rgbs), size)
+    for level, f in zip(buffer.feats, feats):
+        level[slots] = f.half()
+    buffer.rgb[slots] = x
+    buffer.labels[slots] = torch.stack(labels)
 
 
 def sample_points(labels: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -424,20 +420,26 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
     from models import SegmentationUNet, load_efficientnet_lite0
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    classes, small = segmentation_classes()
-    small = set(small)
+    classes = segmentation_classes()[0]
     model_cfg = replace(model_cfg, classes=classes)
     model = SegmentationUNet(model_cfg)
     load_efficientnet_lite0(model.backbone)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    frames = perception_frames("training", 10 ** 9, cfg.seed, cfg.frames_per_layout, cfg.frame_size or None)
+    frames = perception_frames("training", 10 ** 9, cfg.seed, cfg.frames_per_layout, cfg.frame_size or None,
+                               aim_p=cfg.aim_p)
+    side = cfg.frame_size or 300
+    with torch.no_grad():
+        shapes = [f.shape[1:] for f in model.encode(torch.zeros(1, 3, side, side))]
+    buffer = SegBuffer([torch.zeros(cfg.buffer, *s, dtype=torch.half) for s in shapes],
+                       torch.zeros(cfg.buffer, 3, side, side, dtype=torch.uint8),
+                       torch.zeros(cfg.buffer, -(-side // 2), -(-side // 2), dtype=torch.int64), [0])
     print(f"train.py seg: {len(classes)} classes, {sum(p.numel() for p in params)} trained parameters, "
           f"at most {cfg.steps} steps of {cfg.batch_size} frames or {cfg.minutes:g} minutes, "
           f"{cfg.new_frames} new frames per step into a buffer of {cfg.buffer}, "
           f"{torch.get_num_threads()} threads", flush=True)
     t0 = time.perf_counter()
-    step, losses, buffer = 0, [], []
+    step, losses = 0, []
     model.train()
     while step < cfg.steps:
         progress = max(step / cfg.steps, (time.perf_counter() - t0) / (60 * cfg.minutes))
@@ -445,25 +447,24 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
             break
         for group in opt.param_groups:
             group["lr"] = cfg.lr * (1 - progress)
-        render_into(buffer, model, frames, classes, small, rng, cfg)
-        batch = [buffer[int(i)] for i in rng.integers(len(buffer), size=cfg.batch_size)]
-        feats = [torch.stack([b.feats[level] for b in batch]).float() for level in range(5)]
-        x = torch.stack([b.rgb for b in batch]).float()                         # (B, 3, H, W)
-        points, targets = sample_points(torch.stack([b.labels for b in batch]).long(), cfg.points)
-        loss = torch.nn.functional.cross_entropy(model.point_logits(x, points, feats), targets)
+        render_into(buffer, model, frames, classes, rng, cfg)
+        idx = torch.from_numpy(rng.integers(buffer.filled[0], size=cfg.batch_size))
+        feats = [level[idx].float() for level in buffer.feats]
+        points, targets = sample_points(buffer.labels[idx], cfg.points)
+        loss = torch.nn.functional.cross_entropy(model.point_logits(buffer.rgb[idx], points, feats), targets)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         step += 1
         losses.append(loss.item())
-        if step % 50 == 0 or step == 1:
+        if step % 100 == 0 or step == 1:
             elapsed = time.perf_counter() - t0
-            print(f"step {step:5d}  loss {np.mean(losses[-50:]):.4f}  lr {opt.param_groups[0]['lr']:.2e}  "
+            print(f"step {step:5d}  loss {np.mean(losses[-100:]):.4f}  lr {opt.param_groups[0]['lr']:.2e}  "
                   f"frames {step * cfg.new_frames}  ({elapsed:.0f} s, {elapsed / step:.2f} s/step)", flush=True)
     seconds = time.perf_counter() - t0
     dev = seg_dev_scores(model, classes, cfg) if cfg.dev_frames else None
     metrics = {"steps": step, "frames_rendered": step * cfg.new_frames, "seconds": round(seconds, 1),
-               "first_loss": losses[0], "last_loss": float(np.mean(losses[-min(50, max(1, step // 4)):])),
+               "first_loss": losses[0], "last_loss": float(np.mean(losses[-min(100, max(1, step // 4)):])),
                "dev": dev}
     save_atomic({"model": model.decoder_state_dict(), "config": asdict(model_cfg), "step": step,
                  "metrics": metrics, "train_config": asdict(cfg), "command": command,
@@ -997,6 +998,10 @@ def main() -> int:
     seg.add_argument("--lr", type=float, default=sd.lr, help="AdamW learning rate (default: %(default)s)")
     seg.add_argument("--jitter-p", type=float, default=sd.jitter_p,
                      help="share of jittered frames (default: %(default)s)")
+    seg.add_argument("--aim-p", type=float, default=sd.aim_p,
+                     help="share of frames aimed at a pickupable object (default: %(default)s)")
+    seg.add_argument("--buffer", type=int, default=sd.buffer,
+                     help="frames kept in the replay buffer (default: %(default)s)")
     seg.add_argument("--dev-frames", type=int, default=sd.dev_frames,
                      help="rooms('dev') frames scored at the end, 0 for none (default: %(default)s)")
     seg.add_argument("--encoder-size", type=int, default=sm.encoder_size,
@@ -1076,6 +1081,7 @@ def main() -> int:
                       SegTrainConfig(steps=args.steps, minutes=args.minutes, batch_size=args.batch_size,
                                      new_frames=args.new_frames,
                                      lr=args.lr, jitter_p=args.jitter_p, dev_frames=args.dev_frames,
+                                     aim_p=args.aim_p, buffer=args.buffer,
                                      frame_size=args.frame_size, seed=args.seed),
                       command=" ".join(["python", "train.py", *sys.argv[1:]]))
         except FileNotFoundError as e:
