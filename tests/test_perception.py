@@ -103,6 +103,41 @@ def test_point_logits_are_the_map_at_those_pixels():
     assert torch.allclose(at, expect, atol=1e-5)
 
 
+@needs_weights
+def test_folded_batchnorm_gives_the_same_logits():
+    import copy
+    m = tiny_unet()
+    load_efficientnet_lite0(m.backbone)
+    g = torch.Generator().manual_seed(2)
+    for bn in m.modules():                     # decoder statistics away from the identity
+        if isinstance(bn, torch.nn.BatchNorm2d) and not bn.running_mean.any():
+            bn.running_mean.normal_(generator=g)
+            bn.running_var.uniform_(0.5, 2.0, generator=g)
+            bn.weight.data.normal_(generator=g)
+    x = torch.randint(0, 256, (2, 3, 45, 61), generator=g).float()
+    folded = models.fold_batchnorm(copy.deepcopy(m))
+    assert not any(isinstance(b, torch.nn.BatchNorm2d) for b in folded.modules())
+    with torch.no_grad():
+        assert torch.allclose(folded.logits(x), m.logits(x), atol=1e-4)
+
+
+def test_aimed_pose_faces_the_object_from_reach():
+    import random
+    import numpy as np
+    from eval import aimed_pose
+    grid = np.array([(x * 0.25, z * 0.25) for x in range(-12, 13) for z in range(-12, 13)])
+    rng = random.Random(0)
+    horizons = list(range(-30, 61, 15))
+    for _ in range(50):
+        target = {"x": rng.uniform(-2, 2), "y": rng.uniform(0.0, 1.2), "z": rng.uniform(-2, 2)}
+        x, z, rotation, horizon = aimed_pose(grid, target, 1.65, horizons, rng)
+        dx, dz = target["x"] - x, target["z"] - z
+        assert 0.5 <= np.hypot(dx, dz) <= 1.5 and rotation in (0, 90, 180, 270)
+        off = (np.degrees(np.arctan2(dx, dz)) - rotation + 180) % 360 - 180
+        assert abs(off) <= 45.0 + 1e-9
+        assert horizon in horizons and horizon >= 0          # the object is below the eye
+
+
 def test_frozen_encoder_is_left_out_of_the_checkpoint():
     m = tiny_unet()
     keys = m.decoder_state_dict()
