@@ -220,7 +220,8 @@ def bench_seg(ckpt=None, n=30):
         total = median_ms(lambda i: movilan.segment(model, frames[i].rgb, frames[i].depth))
         enc = median_ms(lambda i: model.backbone.features(small(frames[i])))
     classes = [model.classify(torch.from_numpy(fr.rgb).permute(2, 0, 1)[None])[0].numpy() for fr in frames]
-    split = median_ms(lambda i: movilan.split_instances(classes[i], frames[i].depth, model.cfg.classes))
+    split = median_ms(lambda i: movilan.split_instances(classes[i], frames[i].depth, model.cfg.classes,
+                                                        rgb=frames[i].rgb))
     print(f"segment_300x300: {total:.1f} ms per frame (median of {n}, 1 thread; encoder at "
           f"{model.cfg.encoder_size}x{model.cfg.encoder_size})")
     print(f"seg_backbone: {enc:.1f} ms; seg_instance_split: {split:.1f} ms")

@@ -1184,7 +1184,7 @@ def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unsee
                 x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
                 pred = model.classify(x)[0].numpy()
                 conf[mode] += np.bincount(labels.ravel() * k + pred.ravel(), minlength=k * k)
-                instances, types = movilan.split_instances(pred, frame.depth, classes)
+                instances, types = movilan.split_instances(pred, frame.depth, classes, rgb=rgb)
                 m, t = instance_recall(frame, instances, types)
                 recall[mode][0] += m
                 recall[mode][1] += t
@@ -1226,7 +1226,7 @@ def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
     for frame in perception_frames("unseen", n, seed + 1):
         with torch.no_grad():
             pred = model.classify(torch.from_numpy(frame.rgb).permute(2, 0, 1)[None])[0].numpy()
-        instances, _ = movilan.split_instances(pred, frame.depth, classes)
+        instances, _ = movilan.split_instances(pred, frame.depth, classes, rgb=frame.rgb)
         ids = np.random.default_rng(0).integers(40, 256, (int(instances.max()) + 1, 3)).astype(np.uint8)
         ids[0] = 0
         rows.append(np.concatenate([frame.rgb, palette[pred], palette[class_labels(frame, classes)],

@@ -344,29 +344,67 @@ def connected_components(n: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
             parent = grand
 
 
+def colour_noise(rgb: np.ndarray) -> float:
+    """The pixel noise of a frame (H, W, 3): a robust standard deviation of the differences of
+    horizontal neighbours (most neighbours lie on one surface; 0 for the house's flat shading)."""
+    d = np.abs(np.diff(rgb[:, ::2].astype(np.int16), axis=1)).ravel()
+    return float(np.median(d)) / 0.954          # median |N(0, 2 s^2)| = 0.954 s
+
+
+def fold_between(depth: np.ndarray, planar: float) -> np.ndarray:
+    """(H, W-1) bool: pixels (r, c) and (r, c+1) meet at a fold of a surface: the depth step
+    between them at most twice the larger step beside them (+ 1 mm), and inverse depth not on one
+    line across them (a second difference above `planar` times it, at c or at c+1)."""
+    d = depth.astype(np.float64)
+    step = np.abs(np.diff(d, axis=1))                                          # (H, W-1)
+    beside = np.zeros_like(step)
+    beside[:, 1:] = step[:, :-1]
+    beside[:, :-1] = np.maximum(beside[:, :-1], step[:, 1:])
+    continuous = step <= 2 * beside + 1e-3
+    inv = 1.0 / np.maximum(d, 1e-3)
+    bent = np.zeros(d.shape, bool)
+    bent[:, 1:-1] = np.abs(inv[:, :-2] - 2 * inv[:, 1:-1] + inv[:, 2:]) > planar * inv[:, 1:-1]
+    return continuous & (bent[:, :-1] | bent[:, 1:])
+
+
 def split_instances(classes: np.ndarray, depth: np.ndarray, class_names: tuple,
-                    depth_step: float = 0.05, depth_ratio: float = 0.03, min_pixels: int = 4
+                    depth_step: float = 0.05, depth_ratio: float = 0.03, min_pixels: int = 4,
+                    rgb: np.ndarray | None = None, colour_step: float = 3.0, planar: float = 5e-3
                     ) -> tuple[np.ndarray, dict]:
     """Class map (H, W) -> instances (H, W) int32 (0 = none) and {id: type}.
 
     Two 4-neighbours are one instance when they have the same class and, for objects (not
     Floor / Wall / Ceiling), their depths differ by at most depth_step + depth_ratio * depth
-    (metres): two touching cabinets at different distances come apart. Components of fewer
-    than `min_pixels` pixels get id 0. Ids are 1..N in raster order of their first pixel.
+    (metres): two touching cabinets at different distances come apart. With `rgb` (H, W, 3), two
+    neighbours whose colours differ by more than colour_step + 6 x the frame's noise (summed over
+    channels, 0..255) come apart too unless they meet at a fold: depth continuous across them (a
+    change no larger than twice the slope beside them) but not on one plane (the second
+    difference of inverse depth above `planar` times it). A box's faces meet at folds and keep
+    together; a row of cabinets on one wall, each painted a little differently, comes apart.
+    Components of fewer than `min_pixels` pixels get id 0. Ids are 1..N in raster order of their
+    first pixel.
     """
     h, w = classes.shape
     stuff = np.isin(np.asarray(class_names), STUFF_CLASSES)
+    if rgb is not None:
+        colour = rgb.astype(np.int16)
+        threshold = colour_step + 6.0 * colour_noise(rgb)
+        folds = [fold_between(depth, planar), fold_between(depth.T, planar).T]   # (H, W-1), (H-1, W)
 
-    def joined(a, b):                                    # (..) bool: neighbours a and b are one
+    def joined(a, b, axis):                              # (..) bool: neighbours a and b are one
         ca, cb, da, db = classes[a], classes[b], depth[a], depth[b]
-        return (ca == cb) & (stuff[ca] | (np.abs(da - db) <= depth_step + depth_ratio * np.minimum(da, db)))
+        same = (ca == cb) & (stuff[ca] | (np.abs(da - db) <= depth_step + depth_ratio * np.minimum(da, db)))
+        if rgb is None:
+            return same
+        edge = np.abs(colour[a] - colour[b]).sum(-1) > threshold
+        return same & (stuff[ca] | ~edge | folds[axis])
 
     # Runs of joined pixels along each row are the nodes; vertical joins between runs the edges.
-    right = joined(np.s_[:, :-1], np.s_[:, 1:])                              # (H, W-1)
+    right = joined(np.s_[:, :-1], np.s_[:, 1:], 0)                           # (H, W-1)
     starts = np.ones((h, w), dtype=bool)
     starts[:, 1:] = ~right
     run = np.cumsum(starts.ravel()).reshape(h, w) - 1                        # (H, W) run id
-    down = joined(np.s_[:-1, :], np.s_[1:, :])                               # (H-1, W)
+    down = joined(np.s_[:-1, :], np.s_[1:, :], 1)                            # (H-1, W)
     up_run, down_run = run[:-1], run[1:]
     # One edge per stretch where the same two runs touch (the left end of the stretch).
     first = down.copy()
@@ -378,8 +416,8 @@ def split_instances(classes: np.ndarray, depth: np.ndarray, class_names: tuple,
     ids = np.zeros(h * w, dtype=np.int32)
     ids[keep] = np.arange(1, len(keep) + 1, dtype=np.int32)
     instances = ids[root].reshape(h, w)
-    flat = classes.ravel()
-    types = {int(i): class_names[int(flat[r])] for i, r in zip(ids[keep], keep)}
+    flat_classes = classes.ravel()
+    types = {int(i): class_names[int(flat_classes[r])] for i, r in zip(ids[keep], keep)}
     return instances, types
 
 
@@ -396,7 +434,7 @@ def segment(model, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict
     x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]   # (1, 3, H, W)
     with torch.no_grad():
         classes = model.classify(x)[0].numpy()                               # (H, W)
-    return split_instances(classes, depth, model.cfg.classes)
+    return split_instances(classes, depth, model.cfg.classes, rgb=rgb)
 
 
 def load_segmenter(path):

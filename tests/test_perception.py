@@ -170,6 +170,31 @@ def test_split_instances_separates_touching_boxes_at_a_depth_step():
     assert joined[20, 20] == joined[20, 40]
 
 
+def test_split_instances_parts_coplanar_paints_but_keeps_a_box_across_its_fold():
+    import numpy as np
+    from movilan import split_instances
+    names = ("Cabinet", "Floor", "Wall")
+    classes = np.full((30, 60), 1)
+    classes[5:25, 5:55] = 0
+    rgb = np.zeros((30, 60, 3), np.uint8)
+    rgb[5:25, 5:30] = (100, 70, 50)
+    rgb[5:25, 30:55] = (104, 73, 52)                          # a second cabinet, a little brighter
+    flat = np.full((30, 60), 2.0, np.float32)                 # both fronts on one plane
+    apart, types = split_instances(classes, flat, names, rgb=rgb)
+    assert apart[10, 10] != apart[10, 40] and types[int(apart[10, 10])] == "Cabinet"
+    together, _ = split_instances(classes, flat, names)       # depth alone cannot tell them apart
+    assert together[10, 10] == together[10, 40]
+    # One box seen across its vertical edge: depth bends at column 30, the side face is darker.
+    bent = (2.0 + 0.02 * np.abs(np.arange(60) - 30.0))[None].repeat(30, 0).astype(np.float32)
+    rgb[5:25, 30:55] = (80, 56, 40)
+    box, _ = split_instances(classes, bent, names, rgb=rgb)
+    assert box[10, 10] == box[10, 40]
+    # Pixel noise is not an edge: the threshold grows with the frame's noise.
+    noisy = np.clip(rgb + np.random.default_rng(0).normal(0, 5, rgb.shape), 0, 255).astype(np.uint8)
+    one, _ = split_instances(classes, bent, names, rgb=noisy)
+    assert (one[5:25, 5:55] == one[10, 10]).mean() > 0.99
+
+
 def test_split_instances_matches_connected_components():
     import numpy as np
     from movilan import split_instances
