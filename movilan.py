@@ -351,20 +351,19 @@ def colour_noise(rgb: np.ndarray) -> float:
     return float(np.median(d)) / 0.954          # median |N(0, 2 s^2)| = 0.954 s
 
 
-def fold_between(depth: np.ndarray, planar: float) -> np.ndarray:
-    """(H, W-1) bool: pixels (r, c) and (r, c+1) meet at a fold of a surface: the depth step
-    between them at most twice the larger step beside them (+ 1 mm), and inverse depth not on one
-    line across them (a second difference above `planar` times it, at c or at c+1)."""
-    d = depth.astype(np.float64)
-    step = np.abs(np.diff(d, axis=1))                                          # (H, W-1)
-    beside = np.zeros_like(step)
-    beside[:, 1:] = step[:, :-1]
-    beside[:, :-1] = np.maximum(beside[:, :-1], step[:, 1:])
-    continuous = step <= 2 * beside + 1e-3
-    inv = 1.0 / np.maximum(d, 1e-3)
-    bent = np.zeros(d.shape, bool)
-    bent[:, 1:-1] = np.abs(inv[:, :-2] - 2 * inv[:, 1:-1] + inv[:, 2:]) > planar * inv[:, 1:-1]
-    return continuous & (bent[:, :-1] | bent[:, 1:])
+def folds_at(depth: np.ndarray, rows: np.ndarray, cols: np.ndarray, planar: float) -> np.ndarray:
+    """(N,) bool: pixels (r, c) and (r, c+1) meet at a fold of a surface: the depth step between
+    them at most twice the larger step beside them (+ 1 mm), and inverse depth not on one line
+    across them (a second difference above `planar` times it, at c or at c+1). Edge pixels
+    repeat at the frame's border. Pass depth.T (and swapped indices) for vertical neighbours."""
+    d = np.pad(depth.astype(np.float64), ((0, 0), (1, 2)), mode="edge")
+    z = [d[rows, cols + k] for k in range(4)]                                 # depth at c-1, c, c+1, c+2
+    step = np.abs(z[2] - z[1])
+    continuous = step <= 2 * np.maximum(np.abs(z[1] - z[0]), np.abs(z[3] - z[2])) + 1e-3
+    inv = [1.0 / np.maximum(v, 1e-3) for v in z]
+    bent = ((np.abs(inv[0] - 2 * inv[1] + inv[2]) > planar * inv[1])
+            | (np.abs(inv[1] - 2 * inv[2] + inv[3]) > planar * inv[2]))
+    return continuous & bent
 
 
 def split_instances(classes: np.ndarray, depth: np.ndarray, class_names: tuple,
@@ -389,15 +388,17 @@ def split_instances(classes: np.ndarray, depth: np.ndarray, class_names: tuple,
     if rgb is not None:
         colour = rgb.astype(np.int16)
         threshold = colour_step + 6.0 * colour_noise(rgb)
-        folds = [fold_between(depth, planar), fold_between(depth.T, planar).T]   # (H, W-1), (H-1, W)
 
     def joined(a, b, axis):                              # (..) bool: neighbours a and b are one
         ca, cb, da, db = classes[a], classes[b], depth[a], depth[b]
         same = (ca == cb) & (stuff[ca] | (np.abs(da - db) <= depth_step + depth_ratio * np.minimum(da, db)))
         if rgb is None:
             return same
-        edge = np.abs(colour[a] - colour[b]).sum(-1) > threshold
-        return same & (stuff[ca] | ~edge | folds[axis])
+        edge = same & ~stuff[ca] & (np.abs(colour[a] - colour[b]).sum(-1) > threshold)
+        r, c = np.nonzero(edge)                          # the few pairs to test for a fold
+        fold = folds_at(depth, r, c, planar) if axis == 0 else folds_at(depth.T, c, r, planar)
+        same[r[~fold], c[~fold]] = False
+        return same
 
     # Runs of joined pixels along each row are the nodes; vertical joins between runs the edges.
     right = joined(np.s_[:, :-1], np.s_[:, 1:], 0)                           # (H, W-1)
