@@ -1051,26 +1051,34 @@ def colour_guided_upsample(ids: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor
     to) 2x2 half-resolution pixels around it whose colour is nearest its own (L1 over channels;
     ties to the upper left one). Edges follow the frame's colours instead of a 2-pixel staircase
     (on the house's frames, ground-truth labels at half resolution come back at 91% mIoU repeated
-    2x2, at 99.5% this way)."""
-    h, w = rgb.shape[-2:]
-    hh, ww = ids.shape[-2:]
-    y, x = torch.arange(h), torch.arange(w)
-    rows = [y // 2, torch.clamp(y // 2 + y % 2, max=hh - 1)]                  # (H,) each
-    cols = [x // 2, torch.clamp(x // 2 + x % 2, max=ww - 1)]                  # (W,) each
+    2x2, at 99.5% this way). Pixel (2r + dy, 2c + dx) has the candidates (r + oy, c + ox) for
+    oy <= dy, ox <= dx, so each of the four parities is done on strided views."""
+    b, _, h, w = rgb.shape
     colour = rgb.to(torch.int16)                                               # (B, 3, H, W)
     centre = colour[:, :, ::2, ::2]                                            # (B, 3, hh, ww)
-    best, best_d = None, None
-    for r in rows:
-        for c in cols:
-            d = (colour - centre[:, :, r][:, :, :, c]).abs().sum(1)           # (B, H, W)
-            label = ids[:, r][:, :, c]                                         # (B, H, W)
-            if best is None:
-                best, best_d = label, d
-            else:
+    centre = torch.cat([centre, centre[:, :, -1:]], 2)                         # one more row and
+    centre = torch.cat([centre, centre[:, :, :, -1:]], 3)                      # column, repeated
+    labels = torch.cat([ids, ids[:, -1:]], 1)
+    labels = torch.cat([labels, labels[:, :, -1:]], 2)                         # (B, hh + 1, ww + 1)
+    out = torch.empty(b, h, w, dtype=ids.dtype)
+    for dy in (0, 1):
+        for dx in (0, 1):
+            pixels = colour[:, :, dy::2, dx::2]                                # (B, 3, h2, w2)
+            h2, w2 = pixels.shape[-2:]
+            best, best_d = labels[:, :h2, :w2], None
+            for oy, ox in [(oy, ox) for oy in range(dy + 1) for ox in range(dx + 1)]:
+                if dy + dx == 0:
+                    break
+                diff = (pixels - centre[:, :, oy:oy + h2, ox:ox + w2]).abs_()
+                d = diff[:, 0] + diff[:, 1] + diff[:, 2]                        # (B, h2, w2)
+                if best_d is None:
+                    best_d = d
+                    continue
                 closer = d < best_d
-                best = torch.where(closer, label, best)
+                best = torch.where(closer, labels[:, oy:oy + h2, ox:ox + w2], best)
                 best_d = torch.minimum(d, best_d)
-    return best
+            out[:, dy::2, dx::2] = best
+    return out
 
 
 class SegmentationUNet(nn.Module):

@@ -394,7 +394,8 @@ def split_instances(classes: np.ndarray, depth: np.ndarray, class_names: tuple,
         same = (ca == cb) & (stuff[ca] | (np.abs(da - db) <= depth_step + depth_ratio * np.minimum(da, db)))
         if rgb is None:
             return same
-        edge = same & ~stuff[ca] & (np.abs(colour[a] - colour[b]).sum(-1) > threshold)
+        diff = np.abs(colour[a] - colour[b])                                  # (.., 3)
+        edge = same & ~stuff[ca] & (diff[..., 0] + diff[..., 1] + diff[..., 2] > threshold)
         r, c = np.nonzero(edge)                          # the few pairs to test for a fold
         fold = folds_at(depth, r, c, planar) if axis == 0 else folds_at(depth.T, c, r, planar)
         same[r[~fold], c[~fold]] = False

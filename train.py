@@ -1006,6 +1006,10 @@ def main() -> int:
                      help="rooms('dev') frames scored at the end, 0 for none (default: %(default)s)")
     seg.add_argument("--encoder-size", type=int, default=sm.encoder_size,
                      help="side the frame is resized to for the backbone (default: %(default)s)")
+    seg.add_argument("--decoder-channels", default=",".join(map(str, sm.decoder_channels)),
+                     help="U-Net decoder channels at strides 16, 8, 4, comma-separated (default: %(default)s)")
+    seg.add_argument("--head-channels", type=int, default=sm.head_channels,
+                     help="hidden channels of the per-pixel head (default: %(default)s)")
     seg.add_argument("--frame-size", type=int, default=sd.frame_size,
                      help="frame side, 0 for ALFRED's 300 (default: %(default)s)")
     seg.add_argument("--seed", type=int, default=sd.seed, help="seed (default: %(default)s)")
@@ -1077,7 +1081,16 @@ def main() -> int:
                   DenseGCNConfig(layers=args.layers, hidden=args.hidden), args.out, args.cache)
     elif args.command == "seg":
         try:
-            train_seg(args.out, SegmentationUNetConfig(encoder_size=args.encoder_size),
+            try:
+                decoder = tuple(int(c) for c in args.decoder_channels.split(","))
+            except ValueError:
+                decoder = ()
+            if len(decoder) != 3 or min(decoder) < 1 or args.head_channels < 1:
+                print(f"train.py seg: --decoder-channels {args.decoder_channels!r} must be 3 positive integers "
+                      f"and --head-channels positive", file=sys.stderr)
+                return 2
+            train_seg(args.out, SegmentationUNetConfig(encoder_size=args.encoder_size, decoder_channels=decoder,
+                                                       head_channels=args.head_channels),
                       SegTrainConfig(steps=args.steps, minutes=args.minutes, batch_size=args.batch_size,
                                      new_frames=args.new_frames,
                                      lr=args.lr, jitter_p=args.jitter_p, dev_frames=args.dev_frames,
