@@ -1004,13 +1004,13 @@ class SegmentationUNetConfig:
     encoder_size: int = 160
     """The frame is resized to encoder_size x encoder_size for the backbone (ours, by measurement:
     the backbone at 300x300 alone costs more than the 40 ms budget on one core)."""
-    decoder_channels: tuple = (96, 64, 32)
+    decoder_channels: tuple = (96, 64, 48)
     """Channels after joining the encoder maps at strides 16, 8, 4 of the encoder input (the
     stride-2 map joins in the head)."""
     image_channels: int = 16
     """Channels of the stride-2 stem on the full-resolution frame (it reads the normalised RGB
     and its log-chromaticity, see `stem_input`)."""
-    head_channels: int = 48
+    head_channels: int = 64
     """Hidden channels of the per-pixel classifier at half the frame's resolution."""
     chroma_bins: int = 128
     """Side of the learned chromaticity table (ours; 0: none): each pixel's (log r - log g,
@@ -1120,10 +1120,10 @@ class SegmentationUNet(nn.Module):
             return self.backbone.features(small)
 
     def decode(self, feats: list[torch.Tensor]) -> torch.Tensor:
-        """The U-Net decoder: deepest map up x2 at a time, joined with each skip -> (B, 32, S/4, S/4)."""
+        """The U-Net decoder: deepest map up x2 at a time, joined with each skip -> (B, 48, S/4, S/4)."""
         h = feats[4]                                                           # (B, 320, S/32, S/32)
         for up, skip in zip(self.up, feats[3:0:-1]):
-            h = up(h, skip)                                                    # ... (B, 32, S/4, S/4)
+            h = up(h, skip)                                                    # ... (B, 48, S/4, S/4)
         return h
 
     def stem_input(self, rgb: torch.Tensor) -> torch.Tensor:
@@ -1147,11 +1147,11 @@ class SegmentationUNet(nn.Module):
     def head_input(self, rgb: torch.Tensor) -> torch.Tensor:
         """What the per-pixel head reads at half the frame's resolution: the decoder's map and the
         stride-2 skip, upsampled, the image stem and the chromaticity features of the pixel at the
-        stem window's centre: (B, 32 + 16 + 16 + 16, ceil(H/2), ceil(W/2))."""
+        stem window's centre: (B, 48 + 16 + 16 + 16, ceil(H/2), ceil(W/2))."""
         image = self.image_stem(self.stem_input(rgb))                         # (B, 16, H/2, W/2)
         feats = self.encode(rgb)
         up = [F.interpolate(m, size=image.shape[-2:], mode="bilinear", align_corners=False)
-              for m in (self.decode(feats), feats[0])]                         # (B, 32 | 16, H/2, W/2)
+              for m in (self.decode(feats), feats[0])]                         # (B, 48 | 16, H/2, W/2)
         return torch.cat(up + [image] + self.chroma_features(rgb[:, :, ::2, ::2]), 1)
 
     def logits(self, rgb: torch.Tensor) -> torch.Tensor:
@@ -1173,7 +1173,7 @@ class SegmentationUNet(nn.Module):
         # [-1, 1] coordinates is F.interpolate(align_corners=False) there.
         grid = torch.stack([(2 * cols + 1) / ww - 1, (2 * rows + 1) / hh - 1], -1)[:, :, None].float()
         up = [F.grid_sample(m, grid, mode="bilinear", padding_mode="border", align_corners=False)
-              for m in (self.decode(feats), feats[0])]                         # (B, 32 | 16, N, 1)
+              for m in (self.decode(feats), feats[0])]                         # (B, 48 | 16, N, 1)
         # Image stem: its 3x3 stride-2 window at each point (zero outside the frame, the conv's
         # padding), as a matmul with the conv's weights; only the window's pixels are transformed.
         d = torch.arange(3) - 1
@@ -1197,12 +1197,13 @@ class SegmentationUNet(nn.Module):
     def classify(self, rgb: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) -> (B, H, W) int64 class ids: the argmax of `logits` (half resolution),
         brought to full resolution by `colour_guided_upsample` (cheaper than upsampling K logit maps)."""
-        hidden = self.head[0](self.head_input(rgb))                            # (B, 48, H/2, W/2)
+        hidden = self.head[0](self.head_input(rgb))                            # (B, 64, H/2, W/2)
         # The last 1x1 convolution as a matmul with the classes last (contiguous), where the
         # max over classes is fast on a CPU.
         out = self.head[1]
-        pixels = hidden.permute(0, 2, 3, 1).contiguous()                       # (B, H/2, W/2, 48)
-        logits = torch.addmm(out.bias, pixels.view(-1, pixels.shape[-1]), out.weight[:, :, 0, 0].T)
+        pixels = hidden.permute(0, 2, 3, 1).contiguous()                       # (B, H/2, W/2, 64)
+        logits = pixels.view(-1, pixels.shape[-1]) @ out.weight[:, :, 0, 0].T   # (B * H/2 * W/2, K)
+        logits += out.bias
         ids = logits.max(-1).indices.view(pixels.shape[:3])                    # (B, H/2, W/2)
         return colour_guided_upsample(ids, rgb)
 
