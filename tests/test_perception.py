@@ -103,6 +103,41 @@ def test_point_logits_are_the_map_at_those_pixels():
     assert torch.allclose(at, expect, atol=1e-5)
 
 
+@needs_weights
+def test_folded_batchnorm_gives_the_same_logits():
+    import copy
+    m = tiny_unet()
+    load_efficientnet_lite0(m.backbone)
+    g = torch.Generator().manual_seed(2)
+    for bn in m.modules():                     # decoder statistics away from the identity
+        if isinstance(bn, torch.nn.BatchNorm2d) and not bn.running_mean.any():
+            bn.running_mean.normal_(generator=g)
+            bn.running_var.uniform_(0.5, 2.0, generator=g)
+            bn.weight.data.normal_(generator=g)
+    x = torch.randint(0, 256, (2, 3, 45, 61), generator=g).float()
+    folded = models.fold_batchnorm(copy.deepcopy(m))
+    assert not any(isinstance(b, torch.nn.BatchNorm2d) for b in folded.modules())
+    with torch.no_grad():
+        assert torch.allclose(folded.logits(x), m.logits(x), atol=1e-4)
+
+
+def test_aimed_pose_faces_the_object_from_reach():
+    import random
+    import numpy as np
+    from eval import aimed_pose
+    grid = np.array([(x * 0.25, z * 0.25) for x in range(-12, 13) for z in range(-12, 13)])
+    rng = random.Random(0)
+    horizons = list(range(-30, 61, 15))
+    for _ in range(50):
+        target = {"x": rng.uniform(-2, 2), "y": rng.uniform(0.0, 1.2), "z": rng.uniform(-2, 2)}
+        x, z, rotation, horizon = aimed_pose(grid, target, 1.65, horizons, rng)
+        dx, dz = target["x"] - x, target["z"] - z
+        assert 0.5 <= np.hypot(dx, dz) <= 1.5 and rotation in (0, 90, 180, 270)
+        off = (np.degrees(np.arctan2(dx, dz)) - rotation + 180) % 360 - 180
+        assert abs(off) <= 45.0 + 1e-9
+        assert horizon in horizons and horizon >= 0          # the object is below the eye
+
+
 def test_frozen_encoder_is_left_out_of_the_checkpoint():
     m = tiny_unet()
     keys = m.decoder_state_dict()
@@ -133,6 +168,31 @@ def test_split_instances_separates_touching_boxes_at_a_depth_step():
     # At one depth the two boxes are one instance.
     joined, _ = split_instances(classes, np.ones((40, 60), np.float32), names)
     assert joined[20, 20] == joined[20, 40]
+
+
+def test_split_instances_parts_coplanar_paints_but_keeps_a_box_across_its_fold():
+    import numpy as np
+    from movilan import split_instances
+    names = ("Cabinet", "Floor", "Wall")
+    classes = np.full((30, 60), 1)
+    classes[5:25, 5:55] = 0
+    rgb = np.zeros((30, 60, 3), np.uint8)
+    rgb[5:25, 5:30] = (100, 70, 50)
+    rgb[5:25, 30:55] = (104, 73, 52)                          # a second cabinet, a little brighter
+    flat = np.full((30, 60), 2.0, np.float32)                 # both fronts on one plane
+    apart, types = split_instances(classes, flat, names, rgb=rgb)
+    assert apart[10, 10] != apart[10, 40] and types[int(apart[10, 10])] == "Cabinet"
+    together, _ = split_instances(classes, flat, names)       # depth alone cannot tell them apart
+    assert together[10, 10] == together[10, 40]
+    # One box seen across its vertical edge: depth bends at column 30, the side face is darker.
+    bent = (2.0 + 0.02 * np.abs(np.arange(60) - 30.0))[None].repeat(30, 0).astype(np.float32)
+    rgb[5:25, 30:55] = (80, 56, 40)
+    box, _ = split_instances(classes, bent, names, rgb=rgb)
+    assert box[10, 10] == box[10, 40]
+    # Pixel noise is not an edge: the threshold grows with the frame's noise.
+    noisy = np.clip(rgb + np.random.default_rng(0).normal(0, 5, rgb.shape), 0, 255).astype(np.uint8)
+    one, _ = split_instances(classes, bent, names, rgb=noisy)
+    assert (one[5:25, 5:55] == one[10, 10]).mean() > 0.99
 
 
 def test_split_instances_matches_connected_components():
