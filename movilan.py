@@ -602,8 +602,9 @@ class AgentConfig:
     """Closest a planning goal puts the agent to an object (metres, ours)."""
     stand_max: float = 1.25
     """Farthest a planning goal puts the agent from an object (metres, ours: a margin inside `reach`)."""
-    min_pixels: int = 4
-    """Pixels within reach an instance needs before the agent interacts with it (ours)."""
+    min_pixels: int = 24
+    """Pixels within reach an instance needs before the agent interacts with it, and pixels a sighting needs
+    to enter the object memory (ours: the learned segmentation's specks of a few pixels are mostly wrong)."""
     merge_distance: float = 0.4
     """Two sightings of one type closer than this (metres) are one object in the object memory (ours)."""
     explore_spacing: float = 1.5
@@ -825,7 +826,7 @@ def remember_objects(objects, stats, cfg):
     cfg.merge_distance (running mean) or starts a new one."""
     objects = [copy.copy(o) for o in objects]
     for kind, _, count, _, x, z, y in stats:
-        if count < 2:
+        if count < cfg.min_pixels:
             continue
         best = min((o for o in objects if o.kind == kind), default=None,   # 3-D: stacked drawers stay apart
                    key=lambda o: math.dist((o.x, o.z, o.y), (x, z, y)))
@@ -836,6 +837,16 @@ def remember_objects(objects, stats, cfg):
         else:
             objects.append(ObjectEntry(kind, x, z, y, key=1 + max((o.key for o in objects), default=0)))
     return objects
+
+
+def forget_nearest(objects, kind, x, z, y):
+    """The object memory without the entry of `kind` nearest (x, z, y) (one the mask protocol found
+    nothing at)."""
+    mine = [o for o in objects if o.kind == kind]
+    if not mine:
+        return objects
+    gone = min(mine, key=lambda o: math.dist((o.x, o.z, o.y), (x, z, y)))
+    return [o for o in objects if o is not gone]
 
 
 def mark_placed(objects, stats, kind):
@@ -1163,6 +1174,8 @@ class MoViLan:
                 return self._give_up(mem, f"{name}: no ranked type takes it ({message})")
         mem.retries += 1
         mem.tried.add(("here", self._xz(mem.pose), mem.pose.heading))
+        if "bad interact mask" in message.lower():   # nothing there: a false sighting of the segmentation
+            mem.objects = forget_nearest(mem.objects, kind, x, z, y)
         if mem.retries > 3:
             return self._give_up(mem, f"{name} failed {mem.retries} times: {message}")
         return mem
