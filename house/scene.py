@@ -144,16 +144,26 @@ NOT_DRAWN = {"Floor"}  # drawn as the floor plane
 
 
 def wall_boxes(objects, reachable, floor_lo, floor_hi):
-    """Walls as full-height boxes on the 0.25 m cells of the floor rectangle (plus a ring outside it)
-    that neither the agent can reach (dilated by one cell) nor any object stands on."""
-    x0, z0 = floor_lo[0] - GRID, floor_lo[2] - GRID
-    nx = int(math.ceil((floor_hi[0] - x0) / GRID)) + 2
-    nz = int(math.ceil((floor_hi[2] - z0) / GRID)) + 2
+    """Walls as full-height boxes on the 0.25 m cells of the floor rectangle (plus two rings outside it)
+    that neither the agent can reach (dilated by one cell) nor any object stands on. The outer ring
+    is always wall and the one-cell margin around reachable cells stops at the floor's edge, so the
+    room is closed even where the agent can stand at the floor's edge (the floor is drawn as an
+    infinite plane: an open side would show floor outside the room)."""
+    reach_lo, reach_hi = reachable.min(0) if len(reachable) else floor_lo[[0, 2]], \
+        reachable.max(0) if len(reachable) else floor_hi[[0, 2]]
+    x0, z0 = min(floor_lo[0], reach_lo[0]) - 2 * GRID, min(floor_lo[2], reach_lo[1]) - 2 * GRID
+    nx = int(math.ceil((max(floor_hi[0], reach_hi[0]) - x0) / GRID)) + 3
+    nz = int(math.ceil((max(floor_hi[2], reach_hi[1]) - z0) / GRID)) + 3
     inside = np.zeros((nx, nz), dtype=bool)
     cells = np.floor((reachable - [x0, z0]) / GRID).astype(int)
     for dx in (-1, 0, 1):
         for dz in (-1, 0, 1):
             inside[np.clip(cells[:, 0] + dx, 0, nx - 1), np.clip(cells[:, 1] + dz, 0, nz - 1)] = True
+    edges_x, edges_z = x0 + GRID * np.arange(nx + 1), z0 + GRID * np.arange(nz + 1)
+    on_floor = (((edges_x[1:] > floor_lo[0] + 1e-6) & (edges_x[:-1] < floor_hi[0] - 1e-6))[:, None]
+                & ((edges_z[1:] > floor_lo[2] + 1e-6) & (edges_z[:-1] < floor_hi[2] - 1e-6))[None, :])
+    inside &= on_floor                 # the dilation stops at the floor's edge: the wall stands there
+    inside[cells[:, 0], cells[:, 1]] = True
     for o in objects:
         if o["objectType"] in NOT_DRAWN or o["objectType"] in ("Window", "Painting", "Blinds", "Curtains", "LightSwitch", "Mirror"):
             continue
@@ -161,6 +171,8 @@ def wall_boxes(objects, reachable, floor_lo, floor_hi):
         i0, i1 = int((lo[0] - x0) // GRID), int((hi[0] - x0) // GRID)
         k0, k1 = int((lo[2] - z0) // GRID), int((hi[2] - z0) // GRID)
         inside[max(i0, 0):min(i1 + 1, nx), max(k0, 0):min(k1 + 1, nz)] = True
+    inside[[0, -1], :] = False
+    inside[:, [0, -1]] = False
     boxes = []
     for i in range(nx):  # merge each column of wall cells into runs along z
         k = 0
