@@ -181,6 +181,12 @@ def bench_map(ckpt, n=20):
     for p in projections:
         movilan.refine_map(gcn, p)
     t2 = time.perf_counter()
+    sparse = (t2 - t1) / n
+    with torch.no_grad():   # the paper's dense (A + I) H, the reference the cross convolution equals
+        for p in projections[:5]:
+            gcn(torch.from_numpy(movilan.gcn_features(p))[None], dense=True)
+    dense = (time.perf_counter() - t2) / 5
+    t2 = time.perf_counter()
     amap = movilan.new_map(cfg)
     for views in panoramas[:5]:
         for v in views:
@@ -188,9 +194,10 @@ def bench_map(ckpt, n=20):
         movilan.map_window(amap, movilan.Pose(0, 0, 0.0, 30.0), "Sofa", cfg)
     t3 = time.perf_counter()
     print(f"map_projection: {1000 * (t1 - t0) / n:.1f} ms per panorama (4 views of 300x300)")
-    print(f"map_gcn: {1000 * (t2 - t1) / n:.1f} ms per panorama ({gcn.cfg.layers} layers of {gcn.cfg.hidden}, "
-          f"dense {gcn.cfg.size ** 2}x{gcn.cfg.size ** 2} adjacency)")
-    print(f"map_projection_plus_gcn: {1000 * (t2 - t0) / n:.1f} ms per panorama (target <= 5)")
+    print(f"map_gcn: {1000 * sparse:.1f} ms per panorama ({gcn.cfg.layers} layers of {gcn.cfg.hidden}, "
+          f"(A + I) H as the cross-shaped convolution); {1000 * dense:.1f} ms with the dense "
+          f"{gcn.cfg.size ** 2}x{gcn.cfg.size ** 2} adjacency (the same maps)")
+    print(f"map_projection_plus_gcn: {1000 * ((t1 - t0) / n + sparse):.1f} ms per panorama (target <= 5)")
     print(f"map_persistent_update: {1000 * (t3 - t2) / 20:.1f} ms per view (update + window, {cfg.map_size}-cell map)")
 def bench_seg(ckpt=None, n=30):
     """Milliseconds to segment one 300x300 frame on one thread (U-Net classes + instance split, as

@@ -716,15 +716,25 @@ MAP_CLASSES = ("unknown", "navigable", "target", "obstacle")
 class DenseGCNConfig:
     size: int = 33
     """s: the grid is s x s nodes, one per map cell (the paper's 33)."""
-    in_features: int = 8
-    """Features per node (movilan.gcn_features: shares of floor / target / obstacle / tall hits,
-    any-evidence, offset ahead / right / distance from the agent)."""
-    hidden: int = 24
+    in_features: int = 14
+    """Features per node (movilan.GCN_FEATURES: shares of floor / target / obstacle / tall hits,
+    any-evidence, free-space share and seen per height, offset ahead / right / distance)."""
+    hidden: int = 32
     """Width of every layer's MLP (ours: the paper does not give it)."""
-    layers: int = 12
+    layers: int = 16
     """Graph convolution layers; each widens what a node sees by one cell (ours)."""
     classes: int = 4
     """Output classes in the paper's order: unknown, navigable, target, obstacle."""
+
+
+def cross_aggregate(h: torch.Tensor, size: int) -> torch.Tensor:
+    """(A + I) H on the size x size lattice without the matrix: each node's features plus those of
+    its (up to) four Manhattan neighbours, i.e. the 3x3 cross-shaped convolution of the teaching
+    note below. (B, N, C) -> (B, N, C); equal to the dense product (tests/test_mapping.py)."""
+    b, n, c = h.shape
+    g = F.pad(h.reshape(b, size, size, c), (0, 0, 1, 1, 1, 1))                  # (B, s+2, s+2, C)
+    out = g[:, 1:-1, 1:-1] + g[:, :-2, 1:-1] + g[:, 2:, 1:-1] + g[:, 1:-1, :-2] + g[:, 1:-1, 2:]
+    return out.reshape(b, n, c)
 
 
 def lattice_adjacency(size: int) -> torch.Tensor:
@@ -753,31 +763,46 @@ class GCNLayer(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(n_in + n_skip, n_out), nn.ReLU(), nn.Linear(n_out, n_out),
                                  nn.LayerNorm(n_out), nn.ReLU())
 
-    def forward(self, h: torch.Tensor, x: torch.Tensor, a_hat: torch.Tensor) -> torch.Tensor:
+    def forward(self, h: torch.Tensor, x: torch.Tensor, a_hat: torch.Tensor | None = None,
+                size: int | None = None) -> torch.Tensor:
+        """With `a_hat` (N, N): the dense product of Algorithm 1; without it: the same sum as the
+        cross-shaped convolution on the size x size lattice (what the trained model runs)."""
         b, n, c = h.shape                                                   # (B, N, C)
-        aggregated = a_hat @ h.transpose(0, 1).reshape(n, b * c)            # (N, B*C): one product
-        aggregated = aggregated.reshape(n, b, c).transpose(0, 1)            # (B, N, C)
+        if a_hat is not None:
+            aggregated = a_hat @ h.transpose(0, 1).reshape(n, b * c)        # (N, B*C): one product
+            aggregated = aggregated.reshape(n, b, c).transpose(0, 1)        # (B, N, C)
+        else:
+            aggregated = cross_aggregate(h, size or math.isqrt(n))          # (B, N, C)
         return self.mlp(torch.cat([aggregated, x], -1))                     # (B, N, C')
 
 
 class DenseGCN(nn.Module):
     """Algorithm 1: node features (B, N, F) -> log-probabilities (B, N, 4) over unknown,
-    navigable, target, obstacle, trained with NLLLoss. A + I is a buffer rebuilt from the config
-    (not stored in checkpoints: it is 4.7 MB of zeros and ones for s = 33)."""
+    navigable, target, obstacle, trained with NLLLoss. `forward(x, dense=True)` runs the paper's
+    dense product (A + I) H with the N x N adjacency (2 N^2 C flops a layer: 0.7 GFLOP a panorama
+    at s = 33); the default computes the same sums as the cross-shaped convolution (5 N C), about
+    100x cheaper, so that training and mapping fit the issue's time budgets. A + I is built on
+    first use of the dense path and never stored in checkpoints (4.7 MB of zeros and ones)."""
 
     def __init__(self, cfg: DenseGCNConfig):
         super().__init__()
         self.cfg = cfg
-        n = cfg.size * cfg.size
-        self.register_buffer("a_hat", lattice_adjacency(cfg.size) + torch.eye(n), persistent=False)
+        self._a_hat = None
         widths = [cfg.in_features] + [cfg.hidden] * cfg.layers
         self.layers = nn.ModuleList(GCNLayer(i, o, cfg.in_features) for i, o in zip(widths[:-1], widths[1:]))
         self.head = nn.Linear(cfg.hidden + cfg.in_features, cfg.classes)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def a_hat(self) -> torch.Tensor:
+        """A + I (N, N) of the s x s lattice."""
+        if self._a_hat is None:
+            self._a_hat = lattice_adjacency(self.cfg.size) + torch.eye(self.cfg.size ** 2)
+        return self._a_hat
+
+    def forward(self, x: torch.Tensor, dense: bool = False) -> torch.Tensor:
+        a_hat = self.a_hat() if dense else None
         h = x                                                               # (B, N, F)
         for layer in self.layers:
-            h = layer(h, x, self.a_hat)                                     # (B, N, hidden)
+            h = layer(h, x, a_hat, self.cfg.size)                           # (B, N, hidden)
         return F.log_softmax(self.head(torch.cat([h, x], -1)), dim=-1)      # (B, N, 4)
 
 

@@ -28,10 +28,15 @@ import models
 
 UNKNOWN, NAVIGABLE, TARGET, OBSTACLE = 0, 1, 2, 3
 MAP_CLASSES = ("unknown", "navigable", "target", "obstacle")
-# Evidence channels of a projection p (s, s, 4): pixel hits per cell of the floor, of the target
-# type, of any other object, and of anything (target or not) higher than MappingConfig.tall.
+# Evidence channels of a projection p (s, s, 10): pixel hits per cell of the floor, of the target
+# type, of any other object, and of anything (target or not) higher than MappingConfig.tall; then
+# (ours) the ray-cast free-space evidence at the three heights of MappingConfig.free_heights: views
+# whose ray through the point above the cell's centre went past it (free), and views that had the
+# point in their image at all (seen).
 FLOOR, TARGET_HITS, OBSTACLE_HITS, TALL_HITS = 0, 1, 2, 3
-EVIDENCE_CHANNELS = ("floor", "target", "obstacle", "tall")
+FREE, SEEN = slice(4, 7), slice(7, 10)
+EVIDENCE_CHANNELS = ("floor", "target", "obstacle", "tall", "free_low", "free_mid", "free_high",
+                     "seen_low", "seen_mid", "seen_high")
 # Types that carry no evidence: the ceiling (and the agent's own frame, when a segmenter says so).
 IGNORED_TYPES = frozenset({"Ceiling"})
 
@@ -61,6 +66,15 @@ class MappingConfig:
     """Hits higher than this are dropped (the ceiling, should a segmenter miss it; ours)."""
     max_depth: float = 19.9
     """Depth at or beyond this is 'no hit' (THOR's far plane is 20 m)."""
+    stride: int = 2
+    """Every stride-th pixel of every stride-th row is binned (ours; the paper bins all of them):
+    at 2, a pixel is at most ~15 cm wide on the floor inside the window, so cells of 0.25 m keep
+    their evidence, at a quarter of the cost."""
+    free_heights: tuple = (0.3, 0.7, 1.3)
+    """Heights in metres above the floor of the points whose visibility is the free-space
+    evidence (ours): low furniture, the agent's body, walls and tall furniture."""
+    free_margin: float = 0.125
+    """A point is free when the depth at its pixel exceeds its own depth by this much (half a cell)."""
     map_size: int = 129
     """Cells per side of the persistent allocentric map (32 m, the agent starting in its centre)."""
     reach: int = 65
@@ -132,16 +146,28 @@ def rotate_grid(grid, theta):
     return np.rot90(grid, k=-(int(round(theta)) // 90) % 4, axes=(0, 1))
 
 
+def stride_pick(cfg):
+    """The pixels the projection bins: every cfg.stride-th of every cfg.stride-th row."""
+    k = max(int(cfg.stride), 1)
+    return slice(k // 2, None, k), slice(k // 2, None, k)
+
+
 def bin_view(depth, codes, n_codes, horizon, size, cfg):
     """Bin every pixel of one view into its own size x size grid (heading up): column
-    u = c + round(X / r), row v = c - round(Z / r). `codes` (H, W) int: 0 no evidence, 1 floor,
-    2 .. n_codes - 1 an object class. Returns (size, size, n_codes + 1) float32: the hits of each
+    u = c + round(X / r), row v = c - round(Z / r). `codes` (H, W) int (or already taken at
+    stride_pick(cfg)): 0 no evidence, 1 floor, 2 .. n_codes - 1 an object class. Returns (size, size, n_codes + 1) float32: the hits of each
     code per cell (competing hits add up) and, last, the hits of objects higher than cfg.tall.
-    Pixels outside the grid, at the far plane or above cfg.max_height are dropped."""
+    Pixels outside the grid, at the far plane or above cfg.max_height are dropped; only every
+    cfg.stride-th pixel of every cfg.stride-th row is binned."""
     depth = check_depth(depth)
-    if codes.shape != depth.shape:
+    pick = stride_pick(cfg)
+    strided = depth[pick]
+    if codes.shape == depth.shape:
+        codes = codes[pick]
+    elif codes.shape != strided.shape:
         raise ValueError(f"class frame {codes.shape} and depth frame {depth.shape} differ in shape")
     a, kz, ky = tilted_rays(depth.shape[0], depth.shape[1], float(cfg.fov), float(horizon))
+    depth, a, kz, ky = strided, a[pick], kz[pick], ky[pick]
     c, big = size // 2, 4096      # (w + big).astype(int) - big is floor(w) for every w > -big
     cells = depth / cfg.cell
     u = (a * cells + (c + 0.5 + big)).astype(np.int32) - big                      # (H, W) column
@@ -155,6 +181,48 @@ def bin_view(depth, codes, n_codes, horizon, size, cfg):
     counts = np.bincount(np.where(keep, index, trash).ravel(), minlength=trash + 1)[:trash]
     counts = counts.reshape(size, size, 2, n_codes).astype(np.float32)
     return np.concatenate([counts.sum(2), counts[:, :, 1].sum(-1, keepdims=True)], -1)
+
+
+@lru_cache(maxsize=64)
+def free_space_points(height, width, fov, horizon, size, cell, camera_height, free_heights, margin):
+    """Where free_space looks, for one camera and grid: the pixel (flat index) of the point above
+    each cell's centre at each height, whether it is in the frame (seen), and the depth beyond
+    which the point counts as free (its z_c + margin). Each (s, s, K)."""
+    f = (height / 2.0) / math.tan(math.radians(fov) / 2.0)
+    t = math.radians(horizon)
+    c = size // 2
+    z = ((c - np.arange(size)) * cell)[:, None, None]                               # (s, 1, 1) ahead
+    x = ((np.arange(size) - c) * cell)[None, :, None]                               # (1, s, 1) right
+    y = (np.asarray(free_heights, dtype=np.float64) - camera_height)[None, None, :]  # (1, 1, K)
+    zc = z * math.cos(t) - y * math.sin(t)                                          # (s, 1, K)
+    yc = z * math.sin(t) + y * math.cos(t)
+    ok = zc > 1e-3
+    zc_safe = np.where(ok, zc, 1.0)
+    i = np.floor(height / 2.0 - f * yc / zc_safe).astype(np.int64)                # (s, 1, K)
+    j = np.floor(width / 2.0 + f * x / zc_safe).astype(np.int64)                  # (s, s, K)
+    i = np.broadcast_to(i, j.shape)
+    seen = np.broadcast_to(ok, j.shape) & (i >= 0) & (i < height) & (j >= 0) & (j < width)
+    flat = np.clip(i, 0, height - 1) * width + np.clip(j, 0, width - 1)
+    return flat, seen, np.broadcast_to(zc + margin, j.shape).astype(np.float32)
+
+
+def free_space(depth, horizon, size, cfg):
+    """Ray-cast free-space evidence of one view (ours), on its own size x size grid (heading up).
+    The point above each cell's centre at each height h of cfg.free_heights is put through the
+    supplementary's equations the other way: agent frame (X, Y, Z) -> camera z_c = Z cos θ - (Y - h_c)
+    sin θ, y_c = Z sin θ + (Y - h_c) cos θ, x_c = X -> pixel (i, j) = (c_y - f y_c / z_c, c_x + f x_c / z_c).
+    The point is seen when that pixel is in the frame; it is free when the depth there exceeds z_c
+    by cfg.free_margin (the ray went past the point: nothing stands there), which also covers cells
+    no pixel of the floor lands in (under a table, beyond the image's bottom edge at a tall height).
+    Returns (size, size, 2K) float32: free per height, then seen per height."""
+    depth = np.asarray(depth, dtype=np.float32)
+    if depth.ndim != 2:
+        raise ValueError(f"depth: expected an (H, W) frame of metres, got shape {depth.shape}")
+    flat, seen, beyond = free_space_points(depth.shape[0], depth.shape[1], float(cfg.fov), float(horizon), size,
+                                           float(cfg.cell), float(cfg.camera_height), tuple(cfg.free_heights),
+                                           float(cfg.free_margin))
+    free = seen & (depth.ravel()[flat] > beyond)                                    # (s, s, K)
+    return np.concatenate([free, seen], -1).astype(np.float32)
 
 
 def pixel_classes(instances, instance_types, target_type):
@@ -174,17 +242,19 @@ def pixel_classes(instances, instance_types, target_type):
 
 def project_view(depth, classes, horizon, theta, cfg):
     """The BEV projection of one view turned θ from the agent's heading, in the agent's frame:
-    (s, s, 4) pixel hits of floor, target, obstacle and tall (EVIDENCE_CHANNELS)."""
+    (s, s, 10) pixel hits of floor, target, obstacle and tall, then free and seen per height
+    (EVIDENCE_CHANNELS)."""
     counts = bin_view(depth, classes, 4, horizon, cfg.size, cfg)                  # (s, s, 5)
-    return rotate_grid(counts[..., 1:], theta)                                    # (s, s, 4)
+    free = free_space(depth, horizon, cfg.size, cfg)                              # (s, s, 6)
+    return rotate_grid(np.concatenate([counts[..., 1:], free], -1), theta)        # (s, s, 10)
 
 
 def project_panorama(views, target_type, cfg):
     """The paper's panorama: p = 1/4 Σ_k R(θ_k) p_k over views θ_k = 0, 90, 180, 270 degrees
-    (each view a dict with depth, instances, instance_types, horizon, theta). Returns (s, s, 4)."""
+    (each view a dict with depth, instances, instance_types, horizon, theta). Returns (s, s, 10)."""
     p = np.zeros((cfg.size, cfg.size, len(EVIDENCE_CHANNELS)), dtype=np.float32)
     for view in views:   # four views: the pixels of each are binned at once
-        classes = pixel_classes(view["instances"], view["instance_types"], target_type)
+        classes = pixel_classes(np.asarray(view["instances"])[stride_pick(cfg)], view["instance_types"], target_type)
         p += project_view(view["depth"], classes, view["horizon"], view["theta"], cfg)
     return p / max(len(views), 1)
 
@@ -196,19 +266,30 @@ def projection_labels(p):
     return np.where(hits.sum(-1) > 0, hits.argmax(-1) + 1, UNKNOWN)
 
 
+GCN_FEATURES = ("floor share", "target share", "obstacle share", "tall share", "any hit",
+                "free low", "free mid", "free high", "seen low", "seen mid", "seen high",
+                "ahead", "right", "distance")
+
+
 def gcn_features(p):
-    """Node features for the GCN from projections (..., s, s, 4) -> (..., s*s, 8), scale-free so that
-    a panorama's average and a persistent map's sums give the same features: the share of the
-    cell's hits per channel (floor, target, obstacle, tall), whether it has any hit, and the cell's
-    offset from the agent (ahead, right, distance), normalised to [-1, 1]."""
+    """Node features for the GCN from projections (..., s, s, 10) -> (..., s*s, 14) (GCN_FEATURES),
+    scale-free so that a panorama's average and a persistent map's sums give the same features: the
+    share of the cell's hits per channel (floor, target, obstacle, tall), whether it has any hit,
+    per height the share of the views that saw the point free among those that saw it, and whether
+    any did, and the cell's offset from the agent (ahead, right, distance), normalised to [-1, 1]."""
+    if p.shape[-1] != len(EVIDENCE_CHANNELS):
+        raise ValueError(f"projection: expected {len(EVIDENCE_CHANNELS)} evidence channels "
+                         f"({', '.join(EVIDENCE_CHANNELS)}), got {p.shape[-1]}")
     size = p.shape[-2]
     total = p[..., FLOOR] + p[..., TARGET_HITS] + p[..., OBSTACLE_HITS]            # (..., s, s)
-    share = p / np.maximum(total, 1e-6)[..., None]                                 # (..., s, s, 4)
+    share = p[..., :4] / np.maximum(total, 1e-6)[..., None]                        # (..., s, s, 4)
+    seen = p[..., SEEN]
+    free = p[..., FREE] / np.maximum(seen, 1e-6)                                   # (..., s, s, 3)
     c = size // 2
     ahead, right = np.meshgrid((c - np.arange(size)) / c, (np.arange(size) - c) / c, indexing="ij")
     position = np.stack([ahead, right, np.hypot(ahead, right) / math.sqrt(2)], -1)  # (s, s, 3)
     position = np.broadcast_to(position, p.shape[:-1] + (3,))
-    feats = np.concatenate([share, (total > 0)[..., None], position], -1)          # (..., s, s, 8)
+    feats = np.concatenate([share, (total > 0)[..., None], free, seen > 0, position], -1)  # (..., s, s, 14)
     return feats.reshape(p.shape[:-3] + (size * size, feats.shape[-1])).astype(np.float32)
 
 
@@ -216,19 +297,22 @@ def gcn_features(p):
 class AlloMap(NamedTuple):
     """Evidence kept across an episode in the start frame (row = origin - z_cell, column = origin +
     x_cell): pixel hits of the floor and of tall things, per object type the hits of that type,
-    collisions (a failed MoveAhead into the cell) and cells the agent stood on."""
+    collisions (a failed MoveAhead into the cell), cells the agent stood on and the free-space
+    evidence (free_space: views that saw each height's point free, then views that saw it)."""
     floor: np.ndarray          # (M, M) float32
     tall: np.ndarray           # (M, M) float32
     types: tuple               # object type names, one per channel of `objects`
     objects: np.ndarray        # (M, M, T) float32
     collision: np.ndarray      # (M, M) bool
     visited: np.ndarray        # (M, M) bool
+    space: np.ndarray          # (M, M, 2K) float32
 
 
 def new_map(cfg):
     m = cfg.map_size
     return AlloMap(np.zeros((m, m), np.float32), np.zeros((m, m), np.float32), (),
-                   np.zeros((m, m, 0), np.float32), np.zeros((m, m), bool), np.zeros((m, m), bool))
+                   np.zeros((m, m, 0), np.float32), np.zeros((m, m), bool), np.zeros((m, m), bool),
+                   np.zeros((m, m, 2 * len(cfg.free_heights)), np.float32))
 
 
 def _map_index(amap, x_cell, z_cell):
@@ -261,20 +345,23 @@ def update_map(amap, observation, pose, cfg):
     for k, kind in kinds.items():   # code 0 nothing, 1 floor, 2 + i the i-th object type
         lookup[k] = 0 if kind in IGNORED_TYPES else 1 if kind == "Floor" else 2 + types.index(kind)
     lookup[0] = 0
-    local = bin_view(depth, lookup[instances], 2 + len(types), pose.horizon, cfg.reach, cfg)
-    local = rotate_grid(local, pose.heading)                              # (L, L, 3 + T) start frame
+    local = bin_view(depth, lookup[instances[stride_pick(cfg)]], 2 + len(types), pose.horizon, cfg.reach, cfg)
+    local = np.concatenate([local, free_space(depth, pose.horizon, cfg.reach, cfg)], -1)
+    local = rotate_grid(local, pose.heading)                          # (L, L, 3 + T + 2K) start frame
     m, half = amap.floor.shape[0], cfg.reach // 2
     top, left = m // 2 - pose.z_cell - half, m // 2 + pose.x_cell - half  # map cell of local (0, 0)
     r0, r1, c0, c1 = max(top, 0), min(top + cfg.reach, m), max(left, 0), min(left + cfg.reach, m)
     piece = local[r0 - top:r1 - top, c0 - left:c1 - left]
     objects = np.concatenate([amap.objects, np.zeros((m, m, len(types) - len(amap.types)), np.float32)], -1)
-    floor, tall = amap.floor.copy(), amap.tall.copy()
+    k = amap.space.shape[-1]
+    floor, tall, space = amap.floor.copy(), amap.tall.copy(), amap.space.copy()
     floor[r0:r1, c0:c1] += piece[..., 1]
-    objects[r0:r1, c0:c1] += piece[..., 2:-1]
-    tall[r0:r1, c0:c1] += piece[..., -1]
+    objects[r0:r1, c0:c1] += piece[..., 2:-1 - k]
+    tall[r0:r1, c0:c1] += piece[..., -1 - k]
+    space[r0:r1, c0:c1] += piece[..., -k:]
     visited = amap.visited.copy()
     visited[m // 2 - pose.z_cell, m // 2 + pose.x_cell] = True
-    return amap._replace(floor=floor, tall=tall, types=types, objects=objects, visited=visited)
+    return amap._replace(floor=floor, tall=tall, types=types, objects=objects, visited=visited, space=space)
 
 
 def register_collision(amap, pose):
@@ -289,7 +376,7 @@ def register_collision(amap, pose):
 
 
 def map_window(amap, pose, target_type, cfg):
-    """The egocentric s x s window around `pose`, heading up: (p (s, s, 4) evidence in
+    """The egocentric s x s window around `pose`, heading up: (p (s, s, 10) evidence in
     EVIDENCE_CHANNELS, collision (s, s) bool, visited (s, s) bool), for the GCN and the planner."""
     _check_pose(amap, pose)
     if not isinstance(target_type, str) or not target_type:
@@ -301,13 +388,14 @@ def map_window(amap, pose, target_type, cfg):
     row, col = np.where(ok, row, 0), np.where(ok, col, 0)
     objects = amap.objects[row, col]                                                 # (s, s, T)
     target = objects[..., amap.types.index(target_type)] if target_type in amap.types else np.zeros(row.shape, np.float32)
-    p = np.stack([amap.floor[row, col], target, objects.sum(-1) - target, amap.tall[row, col]], -1) * ok[..., None]
+    p = np.concatenate([np.stack([amap.floor[row, col], target, objects.sum(-1) - target, amap.tall[row, col]], -1),
+                        amap.space[row, col]], -1) * ok[..., None]
     return p.astype(np.float32), amap.collision[row, col] & ok, amap.visited[row, col] & ok
 
 
 def refine_map(gcn, p, collision=None, visited=None):
     """The map the planner searches: the GCN's most likely class per cell from the projection p
-    (s, s, 4), with registered collisions as obstacles and cells the agent stood on as navigable.
+    (s, s, 10), with registered collisions as obstacles and cells the agent stood on as navigable.
     Returns (labels (s, s) int64, log-probabilities (s, s, 4))."""
     size = p.shape[0]
     with torch.no_grad():

@@ -231,15 +231,22 @@ class GCNTrainConfig:
     seed: int = 0
 
 
+GCN_DATA_VERSION = 2
+"""Bumped when the projection or the house's geometry changes what a cached panorama holds
+(2: free-space channels, closed walls)."""
+
+
 def gcn_data(cfg: GCNTrainConfig, map_cfg, cache: Path) -> dict:
     """(projection, truth) pairs cached in one .npz per (samples, seed, grid) under `cache`."""
     import numpy as np
     from eval import map_samples
-    path = Path(cache) / f"gcn_{cfg.samples}_{cfg.data_seed}_{map_cfg.size}.npz"
+    import movilan
+    path = Path(cache) / f"gcn_{cfg.samples}_{cfg.data_seed}_{map_cfg.size}_v{GCN_DATA_VERSION}.npz"
     if path.exists():
         data = dict(np.load(path))
-        print(f"data: {len(data['p'])} cached panoramas from {path}", flush=True)
-        return data
+        if data["p"].shape[-1] == len(movilan.EVIDENCE_CHANNELS):
+            print(f"data: {len(data['p'])} cached panoramas from {path}", flush=True)
+            return data
     print(f"data: rendering {cfg.samples} panoramas in the training rooms -> {path}", flush=True)
     rows = list(map_samples("training", cfg.samples, cfg.data_seed, map_cfg, progress=max(cfg.samples // 10, 1)))
     groups = {"big": 0, "medium": 1, "small": 2}
@@ -270,28 +277,27 @@ def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
     map_cfg = movilan.MappingConfig(size=model_cfg.size)
     data = gcn_data(cfg, map_cfg, cache)
     n_val = max(1, int(round(cfg.val_fraction * len(data["p"]))))
-    feats = torch.from_numpy(movilan.gcn_features(data["p"].astype(np.float32)))      # (n, N, F)
     s = model_cfg.size
-    feats = feats.reshape(-1, s, s, feats.shape[-1])
+    proj = torch.from_numpy(data["p"].astype(np.float32))                             # (n, s, s, C)
     truth = torch.from_numpy(data["truth"].astype(np.int64))                          # (n, s, s)
-    train_x, train_y, val_x, val_y = feats[:-n_val], truth[:-n_val], feats[-n_val:], truth[-n_val:]
+    train_p, train_y, val_y = proj[:-n_val], truth[:-n_val], truth[-n_val:]
+    val_x = torch.from_numpy(movilan.gcn_features(data["p"][-n_val:].astype(np.float32)))  # (n_val, N, F)
     model = DenseGCN(model_cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    steps_per_epoch = math.ceil(len(train_x) / cfg.batch_size)
+    steps_per_epoch = math.ceil(len(train_p) / cfg.batch_size)
     total = steps_per_epoch * cfg.epochs if not cfg.max_steps else min(cfg.max_steps, steps_per_epoch * cfg.epochs)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, total) / total)))
-    print(f"training DenseGCN ({sum(p.numel() for p in model.parameters())} parameters) on {len(train_x)} panoramas, "
+    print(f"training DenseGCN ({sum(p.numel() for p in model.parameters())} parameters) on {len(train_p)} panoramas, "
           f"{total} steps; {n_val} held out", flush=True)
     step, losses = 0, []
     for epoch in range(cfg.epochs):
         model.train()
-        order = torch.randperm(len(train_x))
+        order = torch.randperm(len(train_p))
         running = []
         for i in range(0, len(order), cfg.batch_size):
             idx = order[i:i + cfg.batch_size]
             k = int(torch.randint(8, ()))
-            x = dihedral(train_x[idx], k).reshape(len(idx), s * s, -1)
-            x = torch.cat([x[..., :5], feats[0, ..., 5:].reshape(1, s * s, -1).expand(len(idx), -1, -1)], -1)
+            x = torch.from_numpy(movilan.gcn_features(dihedral(train_p[idx], k).numpy()))  # (B, N, F)
             y = dihedral(train_y[idx], k).reshape(len(idx), s * s)
             loss = F.nll_loss(model(x).reshape(-1, model_cfg.classes), y.reshape(-1))
             opt.zero_grad()
@@ -300,6 +306,9 @@ def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
             sched.step()
             running.append(loss.item())
             step += 1
+            if step % 200 == 0:
+                print(f"  step {step}/{total}: loss {sum(running[-200:]) / len(running[-200:]):.4f} "
+                      f"({time.perf_counter() - t0:.0f} s)", flush=True)
             if step >= total:
                 break
         losses.append(sum(running) / len(running))

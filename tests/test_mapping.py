@@ -12,7 +12,7 @@ import torch
 
 import movilan
 from house import maps, scene, sim
-from models import DenseGCN, DenseGCNConfig, GCNLayer, lattice_adjacency, load_gcn
+from models import DenseGCN, DenseGCNConfig, GCNLayer, cross_aggregate, lattice_adjacency, load_gcn
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -63,6 +63,20 @@ def test_projection_puts_a_box_at_its_cells(horizon, theta):
     floor = np.argwhere(p[..., movilan.FLOOR] > 0)
     if horizon == 0.0:                                                      # at 0 the near floor is never seen
         assert (np.abs(floor - c).max(1) >= 5).all()
+
+
+def test_free_space_is_what_the_rays_pass_through():
+    depth, _ = ray_cast(*BOX, 30.0)
+    fs = movilan.free_space(depth, 30.0, CFG.size, CFG)                      # (s, s, 6)
+    free, seen = fs[..., :3], fs[..., 3:]                                     # per height
+    c = CFG.size // 2
+    assert ((free > 0) <= (seen > 0)).all()
+    for k, h in enumerate(CFG.free_heights):                                 # the box is 1.6 m tall
+        assert seen[c - 4, c, k] and not free[c - 4, c, k]                   # inside the box
+        assert seen[c - 7, c, k] and not free[c - 7, c, k]                   # behind it: occluded
+        assert free[c - 4, c - 1, k] and free[c - 7, c + 2, k]               # beside it: free
+        assert not seen[c + 2, c, k]                                         # behind the camera
+    assert not seen[c - 2, c, 0] and seen[c - 8, c, 0]                       # the floor ring under it
 
 
 def test_projection_equations_match_the_ray_caster():
@@ -123,7 +137,7 @@ def test_dense_gcn_outputs_log_probabilities_and_a_tiny_run_lowers_the_loss():
     cfg = DenseGCNConfig(size=7, layers=1, hidden=16)
     model = DenseGCN(cfg)
     x = torch.rand(16, 49, cfg.in_features)
-    y = (model.a_hat @ x)[..., :4].argmax(-1)       # a labelling one graph convolution determines
+    y = (model.a_hat() @ x)[..., :4].argmax(-1)     # a labelling one graph convolution determines
     logp = model(x)
     assert logp.shape == (16, 49, 4) and torch.allclose(logp.exp().sum(-1), torch.ones(16, 49), atol=1e-5)
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
@@ -135,7 +149,17 @@ def test_dense_gcn_outputs_log_probabilities_and_a_tiny_run_lowers_the_loss():
         opt.step()
         losses.append(loss.item())
     assert losses[-1] < 0.6 * losses[0]
-    assert "a_hat" not in model.state_dict()
+    assert not any("a_hat" in k for k in model.state_dict())
+
+
+def test_cross_convolution_equals_the_dense_product_of_algorithm_1():
+    torch.manual_seed(0)
+    model = DenseGCN(DenseGCNConfig(size=9, layers=3, hidden=8)).eval()
+    x = torch.randn(3, 81, model.cfg.in_features)
+    h = torch.randn(3, 81, 5)
+    assert torch.allclose(cross_aggregate(h, 9), (lattice_adjacency(9) + torch.eye(81)) @ h, atol=1e-5)
+    with torch.no_grad():
+        assert torch.allclose(model(x), model(x, dense=True), atol=1e-5)   # the whole network, both ways
 
 
 def test_gcn_checkpoint_errors_are_clear(tmp_path):
@@ -202,6 +226,34 @@ def test_true_map_counter_top_is_its_slab_pieces_and_turns_with_the_agent():
     assert views[0][16, 16] == maps.NAVIGABLE
     with pytest.raises(ValueError, match="unknown target type 'Sofaa'"):
         maps.true_map(house, None, "Sofaa")
+
+
+@pytest.mark.parametrize("room", ["FloorPlan404", "FloorPlan303", "FloorPlan10"])
+def test_walls_close_the_room(room):
+    """The floor is an infinite plane: a side without wall would show floor outside the room (and
+    the true map calls that unknown). From every reachable cell, no way out through the walls."""
+    house = sim.alfred_house(room, size=16)
+    g, r = house.geometry, scene.GRID / 2
+    lo = np.minimum(g.floor_lo[[0, 2]], house.reachable.min(0)) - 1.0
+    hi = np.maximum(g.floor_hi[[0, 2]], house.reachable.max(0)) + 1.0
+    xs, zs = np.arange(lo[0], hi[0], r), np.arange(lo[1], hi[1], r)
+    wall = ((xs[:, None, None] >= g.wall_lo[:, 0]) & (xs[:, None, None] <= g.wall_hi[:, 0])
+            & (zs[None, :, None] >= g.wall_lo[:, 2]) & (zs[None, :, None] <= g.wall_hi[:, 2])).any(-1)
+    open_ = np.zeros_like(wall)
+    for x, z in house.reachable:
+        open_[int(np.argmin(np.abs(xs - x))), int(np.argmin(np.abs(zs - z)))] = True
+    open_ &= ~wall
+    for _ in range(wall.shape[0] + wall.shape[1]):                          # flood fill through non-wall
+        grown = open_.copy()
+        grown[1:] |= open_[:-1]
+        grown[:-1] |= open_[1:]
+        grown[:, 1:] |= open_[:, :-1]
+        grown[:, :-1] |= open_[:, 1:]
+        grown &= ~wall
+        if (grown == open_).all():
+            break
+        open_ = grown
+    assert open_.any() and not (open_[0].any() or open_[-1].any() or open_[:, 0].any() or open_[:, -1].any())
 
 
 def test_persistent_map_takes_the_agents_observation():
