@@ -215,14 +215,18 @@ def train_lang(train_dirs: list[Path], dev_dirs: list[Path], out: Path, model_cf
 
 @dataclass
 class GCNTrainConfig:
-    samples: int = 4000
-    """Panoramas rendered at random reachable poses of rooms('training') (ours)."""
+    samples: int = 8000
+    """Panoramas rendered at random reachable poses of rooms('training') (ours): ~4 min to render
+    under load; 4000 gave a less precise target class (held-out training rooms 62 vs 71%)."""
     data_seed: int = 1000
     """Seed of the poses and targets (eval.py --mapping uses other seeds)."""
-    epochs: int = 5
+    epochs: int = 2
     batch_size: int = 16
     lr: float = 2e-3
     """Adam; cosine decay to 0 (the paper gives no training recipe)."""
+    target_weight: float = 1.0
+    """NLLLoss weight of the target class (the others 1; ours): target cells are 2% of all cells, but
+    1.5 or 2 bought target recall only with target precision under 70% on the dev rooms."""
     weight_decay: float = 0.0
     val_fraction: float = 0.05
     """Samples held out (last rooms drawn) for the figures stored in the checkpoint."""
@@ -290,6 +294,8 @@ def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
     print(f"training DenseGCN ({sum(p.numel() for p in model.parameters())} parameters) on {len(train_p)} panoramas, "
           f"{total} steps; {n_val} held out", flush=True)
     step, losses = 0, []
+    class_weight = torch.ones(model_cfg.classes)
+    class_weight[movilan.TARGET] = cfg.target_weight
     for epoch in range(cfg.epochs):
         model.train()
         order = torch.randperm(len(train_p))
@@ -299,7 +305,7 @@ def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
             k = int(torch.randint(8, ()))
             x = torch.from_numpy(movilan.gcn_features(dihedral(train_p[idx], k).numpy()))  # (B, N, F)
             y = dihedral(train_y[idx], k).reshape(len(idx), s * s)
-            loss = F.nll_loss(model(x).reshape(-1, model_cfg.classes), y.reshape(-1))
+            loss = F.nll_loss(model(x).reshape(-1, model_cfg.classes), y.reshape(-1), weight=class_weight)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -320,7 +326,7 @@ def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
     seconds = time.perf_counter() - t0
     metrics = {**metrics, "train_loss_per_epoch": losses, "seconds": round(seconds, 1), "samples": len(data["p"])}
     save_atomic({"model": model.state_dict(), "config": asdict(model_cfg), "step": step, "metrics": metrics,
-                 "train_config": asdict(cfg), "command": " ".join(sys.argv), "commit": git_commit()}, out)
+                 "train_config": asdict(cfg), "command": shlex.join(["python", *sys.argv]), "commit": git_commit()}, out)
     os.chmod(out, 0o644)
     print(f"done in {seconds:.0f} s; wrote {out}")
     return metrics
@@ -983,7 +989,8 @@ def main() -> int:
     for name, default, kind, text in [
             ("samples", g.samples, int, "panoramas to render"), ("data-seed", g.data_seed, int, "seed of poses"),
             ("epochs", g.epochs, int, "epochs"), ("batch-size", g.batch_size, int, "panoramas per step"),
-            ("lr", g.lr, float, "Adam learning rate, cosine decay"), ("max-steps", g.max_steps, int,
+            ("lr", g.lr, float, "Adam learning rate, cosine decay"),
+            ("target-weight", g.target_weight, float, "loss weight of the target class"), ("max-steps", g.max_steps, int,
              "stop after this many steps, 0 for no limit"), ("seed", g.seed, int, "torch seed"),
             ("layers", gm.layers, int, "GCN layers"), ("hidden", gm.hidden, int, "GCN width")]:
         gcn.add_argument(f"--{name}", type=kind, default=default, help=f"{text} (default: %(default)s)")
@@ -1077,7 +1084,8 @@ def main() -> int:
                   file=sys.stderr)
             return 2
         train_gcn(GCNTrainConfig(samples=args.samples, data_seed=args.data_seed, epochs=args.epochs,
-                                 batch_size=args.batch_size, lr=args.lr, max_steps=args.max_steps, seed=args.seed),
+                                 batch_size=args.batch_size, lr=args.lr, max_steps=args.max_steps, seed=args.seed,
+                                 target_weight=args.target_weight),
                   DenseGCNConfig(layers=args.layers, hidden=args.hidden), args.out, args.cache)
     elif args.command == "seg":
         try:
