@@ -779,9 +779,10 @@ class GCNLayer(nn.Module):
 class DenseGCN(nn.Module):
     """Algorithm 1: node features (B, N, F) -> log-probabilities (B, N, 4) over unknown,
     navigable, target, obstacle, trained with NLLLoss. `forward(x, dense=True)` runs the paper's
-    dense product (A + I) H with the N x N adjacency (2 N^2 C flops a layer: 0.7 GFLOP a panorama
-    at s = 33); the default computes the same sums as the cross-shaped convolution (5 N C), about
-    100x cheaper, so that training and mapping fit the issue's time budgets. A + I is built on
+    dense product (A + I) H with the N x N adjacency (2 N^2 C flops a layer: 1.2 GFLOP a panorama
+    at s = 33 and 16 layers of 32); the default computes the same sums as the cross-shaped
+    convolution (5 N C adds, ~400x fewer), so that training and mapping fit the issue's time budgets
+    (the network is then ~5x faster: its MLPs remain). A + I is built on
     first use of the dense path and never stored in checkpoints (4.7 MB of zeros and ones)."""
 
     def __init__(self, cfg: DenseGCNConfig):

@@ -155,8 +155,9 @@ def stride_pick(cfg):
 def bin_view(depth, codes, n_codes, horizon, size, cfg):
     """Bin every pixel of one view into its own size x size grid (heading up): column
     u = c + round(X / r), row v = c - round(Z / r). `codes` (H, W) int (or already taken at
-    stride_pick(cfg)): 0 no evidence, 1 floor, 2 .. n_codes - 1 an object class. Returns (size, size, n_codes + 1) float32: the hits of each
-    code per cell (competing hits add up) and, last, the hits of objects higher than cfg.tall.
+    stride_pick(cfg)): 0 no evidence, 1 floor, 2 .. n_codes - 1 an object class. Returns
+    (size, size, n_codes + 1) float32: the hits of each code per cell (competing hits add up) and,
+    last, the hits of objects higher than cfg.tall.
     Pixels outside the grid, at the far plane or above cfg.max_height are dropped; only every
     cfg.stride-th pixel of every cfg.stride-th row is binned."""
     depth = check_depth(depth)
