@@ -399,8 +399,13 @@ def refine_map(gcn, p, collision=None, visited=None):
     (s, s, 10), with registered collisions as obstacles and cells the agent stood on as navigable.
     Returns (labels (s, s) int64, log-probabilities (s, s, 4))."""
     size = p.shape[0]
-    with torch.no_grad():
-        logp = gcn(torch.from_numpy(gcn_features(p))[None])[0].reshape(size, size, -1).numpy()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)   # one 33 x 33 map is too small to share: on a busy machine the
+    try:                       # threads of its ~200 small operations only wait for each other
+        with torch.no_grad():
+            logp = gcn(torch.from_numpy(gcn_features(p))[None])[0].reshape(size, size, -1).numpy()
+    finally:
+        torch.set_num_threads(threads)
     labels = logp.argmax(-1)
     if visited is not None:
         labels = np.where(visited & (labels != TARGET), NAVIGABLE, labels)
