@@ -719,10 +719,11 @@ class DenseGCNConfig:
     in_features: int = 14
     """Features per node (movilan.GCN_FEATURES: shares of floor / target / obstacle / tall hits,
     any-evidence, free-space share and seen per height, offset ahead / right / distance)."""
-    hidden: int = 32
+    hidden: int = 24
     """Width of every layer's MLP (ours: the paper does not give it)."""
-    layers: int = 16
-    """Graph convolution layers; each widens what a node sees by one cell (ours)."""
+    layers: int = 12
+    """Graph convolution layers; each widens what a node sees by one cell (ours; 16 layers of 32
+    scored no better on the dev rooms at twice the cost)."""
     classes: int = 4
     """Output classes in the paper's order: unknown, navigable, target, obstacle."""
 
@@ -779,8 +780,8 @@ class GCNLayer(nn.Module):
 class DenseGCN(nn.Module):
     """Algorithm 1: node features (B, N, F) -> log-probabilities (B, N, 4) over unknown,
     navigable, target, obstacle, trained with NLLLoss. `forward(x, dense=True)` runs the paper's
-    dense product (A + I) H with the N x N adjacency (2 N^2 C flops a layer: 1.2 GFLOP a panorama
-    at s = 33 and 16 layers of 32); the default computes the same sums as the cross-shaped
+    dense product (A + I) H with the N x N adjacency (2 N^2 C flops a layer: 0.7 GFLOP a panorama
+    at s = 33 and 12 layers of 24); the default computes the same sums as the cross-shaped
     convolution (5 N C adds, ~400x fewer), so that training and mapping fit the issue's time budgets
     (the network is then ~5x faster: its MLPs remain). A + I is built on
     first use of the dense path and never stored in checkpoints (4.7 MB of zeros and ones)."""
