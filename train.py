@@ -215,14 +215,18 @@ def train_lang(train_dirs: list[Path], dev_dirs: list[Path], out: Path, model_cf
 
 @dataclass
 class GCNTrainConfig:
-    samples: int = 4000
-    """Panoramas rendered at random reachable poses of rooms('training') (ours)."""
+    samples: int = 8000
+    """Panoramas rendered at random reachable poses of rooms('training') (ours): ~4 min to render
+    under load; 4000 gave a less precise target class (held-out training rooms 62 vs 71%)."""
     data_seed: int = 1000
     """Seed of the poses and targets (eval.py --mapping uses other seeds)."""
-    epochs: int = 5
+    epochs: int = 2
     batch_size: int = 16
     lr: float = 2e-3
     """Adam; cosine decay to 0 (the paper gives no training recipe)."""
+    target_weight: float = 1.0
+    """NLLLoss weight of the target class (the others 1; ours): target cells are 2% of all cells, but
+    1.5 or 2 bought target recall only with target precision under 70% on the dev rooms."""
     weight_decay: float = 0.0
     val_fraction: float = 0.05
     """Samples held out (last rooms drawn) for the figures stored in the checkpoint."""
@@ -231,15 +235,22 @@ class GCNTrainConfig:
     seed: int = 0
 
 
+GCN_DATA_VERSION = 2
+"""Bumped when the projection or the house's geometry changes what a cached panorama holds
+(2: free-space channels, closed walls)."""
+
+
 def gcn_data(cfg: GCNTrainConfig, map_cfg, cache: Path) -> dict:
     """(projection, truth) pairs cached in one .npz per (samples, seed, grid) under `cache`."""
     import numpy as np
     from eval import map_samples
-    path = Path(cache) / f"gcn_{cfg.samples}_{cfg.data_seed}_{map_cfg.size}.npz"
+    import movilan
+    path = Path(cache) / f"gcn_{cfg.samples}_{cfg.data_seed}_{map_cfg.size}_v{GCN_DATA_VERSION}.npz"
     if path.exists():
         data = dict(np.load(path))
-        print(f"data: {len(data['p'])} cached panoramas from {path}", flush=True)
-        return data
+        if data["p"].shape[-1] == len(movilan.EVIDENCE_CHANNELS):
+            print(f"data: {len(data['p'])} cached panoramas from {path}", flush=True)
+            return data
     print(f"data: rendering {cfg.samples} panoramas in the training rooms -> {path}", flush=True)
     rows = list(map_samples("training", cfg.samples, cfg.data_seed, map_cfg, progress=max(cfg.samples // 10, 1)))
     groups = {"big": 0, "medium": 1, "small": 2}
@@ -270,36 +281,40 @@ def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
     map_cfg = movilan.MappingConfig(size=model_cfg.size)
     data = gcn_data(cfg, map_cfg, cache)
     n_val = max(1, int(round(cfg.val_fraction * len(data["p"]))))
-    feats = torch.from_numpy(movilan.gcn_features(data["p"].astype(np.float32)))      # (n, N, F)
     s = model_cfg.size
-    feats = feats.reshape(-1, s, s, feats.shape[-1])
+    proj = torch.from_numpy(data["p"].astype(np.float32))                             # (n, s, s, C)
     truth = torch.from_numpy(data["truth"].astype(np.int64))                          # (n, s, s)
-    train_x, train_y, val_x, val_y = feats[:-n_val], truth[:-n_val], feats[-n_val:], truth[-n_val:]
+    train_p, train_y, val_y = proj[:-n_val], truth[:-n_val], truth[-n_val:]
+    val_x = torch.from_numpy(movilan.gcn_features(data["p"][-n_val:].astype(np.float32)))  # (n_val, N, F)
     model = DenseGCN(model_cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    steps_per_epoch = math.ceil(len(train_x) / cfg.batch_size)
+    steps_per_epoch = math.ceil(len(train_p) / cfg.batch_size)
     total = steps_per_epoch * cfg.epochs if not cfg.max_steps else min(cfg.max_steps, steps_per_epoch * cfg.epochs)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, total) / total)))
-    print(f"training DenseGCN ({sum(p.numel() for p in model.parameters())} parameters) on {len(train_x)} panoramas, "
+    print(f"training DenseGCN ({sum(p.numel() for p in model.parameters())} parameters) on {len(train_p)} panoramas, "
           f"{total} steps; {n_val} held out", flush=True)
     step, losses = 0, []
+    class_weight = torch.ones(model_cfg.classes)
+    class_weight[movilan.TARGET] = cfg.target_weight
     for epoch in range(cfg.epochs):
         model.train()
-        order = torch.randperm(len(train_x))
+        order = torch.randperm(len(train_p))
         running = []
         for i in range(0, len(order), cfg.batch_size):
             idx = order[i:i + cfg.batch_size]
             k = int(torch.randint(8, ()))
-            x = dihedral(train_x[idx], k).reshape(len(idx), s * s, -1)
-            x = torch.cat([x[..., :5], feats[0, ..., 5:].reshape(1, s * s, -1).expand(len(idx), -1, -1)], -1)
+            x = torch.from_numpy(movilan.gcn_features(dihedral(train_p[idx], k).numpy()))  # (B, N, F)
             y = dihedral(train_y[idx], k).reshape(len(idx), s * s)
-            loss = F.nll_loss(model(x).reshape(-1, model_cfg.classes), y.reshape(-1))
+            loss = F.nll_loss(model(x).reshape(-1, model_cfg.classes), y.reshape(-1), weight=class_weight)
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
             running.append(loss.item())
             step += 1
+            if step % 200 == 0:
+                print(f"  step {step}/{total}: loss {sum(running[-200:]) / len(running[-200:]):.4f} "
+                      f"({time.perf_counter() - t0:.0f} s)", flush=True)
             if step >= total:
                 break
         losses.append(sum(running) / len(running))
@@ -311,7 +326,7 @@ def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
     seconds = time.perf_counter() - t0
     metrics = {**metrics, "train_loss_per_epoch": losses, "seconds": round(seconds, 1), "samples": len(data["p"])}
     save_atomic({"model": model.state_dict(), "config": asdict(model_cfg), "step": step, "metrics": metrics,
-                 "train_config": asdict(cfg), "command": " ".join(sys.argv), "commit": git_commit()}, out)
+                 "train_config": asdict(cfg), "command": shlex.join(["python", *sys.argv]), "commit": git_commit()}, out)
     os.chmod(out, 0o644)
     print(f"done in {seconds:.0f} s; wrote {out}")
     return metrics
@@ -975,7 +990,8 @@ def main() -> int:
     for name, default, kind, text in [
             ("samples", g.samples, int, "panoramas to render"), ("data-seed", g.data_seed, int, "seed of poses"),
             ("epochs", g.epochs, int, "epochs"), ("batch-size", g.batch_size, int, "panoramas per step"),
-            ("lr", g.lr, float, "Adam learning rate, cosine decay"), ("max-steps", g.max_steps, int,
+            ("lr", g.lr, float, "Adam learning rate, cosine decay"),
+            ("target-weight", g.target_weight, float, "loss weight of the target class"), ("max-steps", g.max_steps, int,
              "stop after this many steps, 0 for no limit"), ("seed", g.seed, int, "torch seed"),
             ("layers", gm.layers, int, "GCN layers"), ("hidden", gm.hidden, int, "GCN width")]:
         gcn.add_argument(f"--{name}", type=kind, default=default, help=f"{text} (default: %(default)s)")
@@ -1077,7 +1093,8 @@ def main() -> int:
                   file=sys.stderr)
             return 2
         train_gcn(GCNTrainConfig(samples=args.samples, data_seed=args.data_seed, epochs=args.epochs,
-                                 batch_size=args.batch_size, lr=args.lr, max_steps=args.max_steps, seed=args.seed),
+                                 batch_size=args.batch_size, lr=args.lr, max_steps=args.max_steps, seed=args.seed,
+                                 target_weight=args.target_weight),
                   DenseGCNConfig(layers=args.layers, hidden=args.hidden), args.out, args.cache)
     elif args.command == "seg":
         try:
