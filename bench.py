@@ -199,11 +199,12 @@ def bench_map(ckpt, n=20):
           f"{gcn.cfg.size ** 2}x{gcn.cfg.size ** 2} adjacency (the same maps)")
     print(f"map_projection_plus_gcn: {1000 * ((t1 - t0) / n + sparse):.1f} ms per panorama (target <= 5)")
     print(f"map_persistent_update: {1000 * (t3 - t2) / 20:.1f} ms per view (update + window, {cfg.map_size}-cell map)")
+
+
 def bench_seg(ckpt=None, n=30):
     """Milliseconds to segment one 300x300 frame on one thread (U-Net classes + instance split, as
     movilan.segment does), and its parts: the backbone alone and the instance split. Frames from
     the unseen rooms; an untrained decoder (same cost) when the checkpoint is absent."""
-    import numpy as np
     import torch
     import models
     import movilan
