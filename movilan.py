@@ -1255,6 +1255,10 @@ class MoViLan:
             return mem
         if name == "CloseObject" and "already closed" in message:
             return self._advance(mem)
+        if name == "PutObject" and "is closed" in message:   # taken for one opened beside it: open it now
+            mem.opened = [o for o in mem.opened if not same_opened(o, kind, (x, z, y))]
+            mem.ops = mem.ops[:mem.op] + [("act", "OpenObject", (kind,), "closed", (x, z))] + mem.ops[mem.op:]
+            return mem
         if name in ("ToggleObjectOn", "ToggleObjectOff") and "already" in message:
             return self._advance(mem)
         if op is not None and op[0] in ("act", "put") and wrong_kind(message):
