@@ -201,6 +201,16 @@ def bench_map(ckpt, n=20):
     print(f"map_persistent_update: {1000 * (t3 - t2) / 20:.1f} ms per view (update + window, {cfg.map_size}-cell map)")
 
 
+def median_ms(n, inputs, f):
+    """Median milliseconds of f(i) over n calls after 3 warm-up calls, cycling i over `inputs` inputs."""
+    times = []
+    for i in range(n + 3):
+        t = time.perf_counter()
+        f(i % inputs)
+        times.append(time.perf_counter() - t)
+    return 1000 * sorted(times[3:])[n // 2]
+
+
 def bench_seg(ckpt=None, n=30):
     """Milliseconds to segment one 300x300 frame on one thread (U-Net classes + instance split, as
     movilan.segment does), and its parts: the backbone alone and the instance split. Frames from
@@ -215,21 +225,14 @@ def bench_seg(ckpt=None, n=30):
     else:
         model = models.SegmentationUNet(models.SegmentationUNetConfig(classes=segmentation_classes()[0])).eval()
     frames = list(perception_frames("unseen", 10, 0))
-    def median_ms(f):
-        times = []
-        for i in range(n + 3):
-            t = time.perf_counter()
-            f(i % len(frames))
-            times.append(time.perf_counter() - t)
-        return 1000 * sorted(times[3:])[n // 2]
     small = lambda fr: torch.nn.functional.interpolate(torch.from_numpy(fr.rgb).permute(2, 0, 1)[None].float(),
                                                        size=(model.cfg.encoder_size,) * 2, mode="bilinear")
     with torch.no_grad():
-        total = median_ms(lambda i: movilan.segment(model, frames[i].rgb, frames[i].depth))
-        enc = median_ms(lambda i: model.backbone.features(small(frames[i])))
+        total = median_ms(n, len(frames), lambda i: movilan.segment(model, frames[i].rgb, frames[i].depth))
+        enc = median_ms(n, len(frames), lambda i: model.backbone.features(small(frames[i])))
     classes = [model.classify(torch.from_numpy(fr.rgb).permute(2, 0, 1)[None])[0].numpy() for fr in frames]
-    split = median_ms(lambda i: movilan.split_instances(classes[i], frames[i].depth, model.cfg.classes,
-                                                        rgb=frames[i].rgb))
+    split = median_ms(n, len(frames), lambda i: movilan.split_instances(classes[i], frames[i].depth,
+                                                                        model.cfg.classes, rgb=frames[i].rgb))
     print(f"segment_300x300: {total:.1f} ms per frame (median of {n}, 1 thread; encoder at "
           f"{model.cfg.encoder_size}x{model.cfg.encoder_size})")
     print(f"seg_backbone: {enc:.1f} ms; seg_instance_split: {split:.1f} ms")
@@ -314,22 +317,15 @@ def bench_ground(ckpt=None, n=30):
     with torch.no_grad():
         feats = [models.backbone_features(backbone, xi, lingunet.cfg.encoder_size) for xi in x]
 
-    def median_ms(f):
-        times = []
-        for i in range(n + 3):
-            t = time.perf_counter()
-            f(i % len(examples))
-            times.append(time.perf_counter() - t)
-        return 1000 * sorted(times[3:])[n // 2]
-
     def ground(i):
         e = examples[i]
         movilan.ground(model, e.rgb, list(zip(e.words, e.slots)), e.instances, e.instance_types,
                        [e.instance_types[e.target]], features=feats[i])
 
     with torch.no_grad():
-        lu = median_ms(ground)
-        enc = median_ms(lambda i: models.backbone_features(backbone, x[i], lingunet.cfg.encoder_size))
+        lu = median_ms(n, len(examples), ground)
+        enc = median_ms(n, len(examples),
+                        lambda i: models.backbone_features(backbone, x[i], lingunet.cfg.encoder_size))
     print(f"lingunet_ground_300x300: {lu:.1f} ms per frame on top of the backbone (median of {n}, 1 thread)")
     print(f"ground_backbone: {enc:.1f} ms (the pass shared with segmentation, encoder at "
           f"{lingunet.cfg.encoder_size}x{lingunet.cfg.encoder_size})")

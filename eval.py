@@ -1227,7 +1227,6 @@ def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
     rooms (one row each), written to `out` (PNG). Class colours: a fixed palette per class id."""
     import numpy as np
     import torch
-    from PIL import Image
     import models
     import movilan
     model = models.load_segmentation_unet(ckpt)
@@ -1242,6 +1241,13 @@ def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
         ids[0] = 0
         rows.append(np.concatenate([frame.rgb, palette[pred], palette[class_labels(frame, classes)],
                                     ids[instances]], 1))
+    save_rows(rows, out)
+
+
+def save_rows(rows, out: Path) -> None:
+    """Stack the picture's rows (H, W, 3) uint8 arrays of one width into one PNG at `out`."""
+    import numpy as np
+    from PIL import Image
     out.parent.mkdir(parents=True, exist_ok=True)
     Image.fromarray(np.concatenate(rows, 0)).save(out)
     print(f"wrote {out}")
@@ -1699,9 +1705,7 @@ def grounding_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
         rows.append(np.concatenate([np.asarray(band), np.concatenate([ex.rgb, heat_rgb, pick], 1)], 0))
         if len(rows) == n:
             break
-    out.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(np.concatenate(rows, 0)).save(out)
-    print(f"wrote {out}")
+    save_rows(rows, out)
 
 
 def print_grounding_report(m: dict) -> None:

@@ -915,6 +915,12 @@ def instance_stats(observation, pose, cfg, map_cfg, stride=2):
     return out
 
 
+def nearest_entry(objects, kind, x, z, y):
+    """The entry of `kind` nearest (x, z, y) in 3-D (stacked drawers stay apart), or None."""
+    return min((o for o in objects if o.kind == kind), default=None,
+               key=lambda o: math.dist((o.x, o.z, o.y), (x, z, y)))
+
+
 def remember_objects(objects, stats, cfg):
     """The object memory after one frame: each sighting joins the entry of its type within
     cfg.merge_distance (running mean) or starts a new one."""
@@ -922,8 +928,7 @@ def remember_objects(objects, stats, cfg):
     for kind, _, count, _, x, z, y in stats:
         if count < cfg.min_pixels:
             continue
-        best = min((o for o in objects if o.kind == kind), default=None,   # 3-D: stacked drawers stay apart
-                   key=lambda o: math.dist((o.x, o.z, o.y), (x, z, y)))
+        best = nearest_entry(objects, kind, x, z, y)
         if best is not None and math.dist((best.x, best.z, best.y), (x, z, y)) < cfg.merge_distance:
             w = 1.0 / (best.seen + 1)
             best.x, best.z, best.y = best.x + w * (x - best.x), best.z + w * (z - best.z), best.y + w * (y - best.y)
@@ -936,10 +941,7 @@ def remember_objects(objects, stats, cfg):
 def forget_nearest(objects, kind, x, z, y):
     """The object memory without the entry of `kind` nearest (x, z, y) (one the mask protocol found
     nothing at)."""
-    mine = [o for o in objects if o.kind == kind]
-    if not mine:
-        return objects
-    gone = min(mine, key=lambda o: math.dist((o.x, o.z, o.y), (x, z, y)))
+    gone = nearest_entry(objects, kind, x, z, y)
     return [o for o in objects if o is not gone]
 
 
@@ -949,12 +951,9 @@ def mark_placed(objects, stats, kind):
     seen = [s for s in stats if s[0] == kind and s[1] > 0]
     if not seen:
         return objects
-    _, _, _, _, x, z, y = max(seen, key=lambda s: s[1])
-    mine = [o for o in objects if o.kind == kind]
-    if not mine:
-        return objects
-    best = min(mine, key=lambda o: math.dist((o.x, o.z, o.y), (x, z, y)))
-    best.placed = True
+    best = nearest_entry(objects, kind, *max(seen, key=lambda s: s[1])[4:])
+    if best is not None:
+        best.placed = True
     return objects
 
 
