@@ -601,6 +601,7 @@ class OracleBehaviour(NamedTuple):
     words: dict = {}
     sentence: str = ""
     note: str = ""
+    close: tuple = ()
 
 
 def expert_behaviours(episode, types, sentences=()):

@@ -685,6 +685,9 @@ LAMPS = frozenset({"FloorLamp", "DeskLamp"})
 SURFACES = ("CounterTop", "DiningTable", "SideTable", "Desk", "CoffeeTable", "Dresser", "Shelf", "Bed", "Sofa",
             "ArmChair")
 """Where the agent sets down what it holds when the hand must be freed (ours)."""
+DESTINATION_RADIUS = 0.35
+"""Metres (across the floor) from a remembered receptacle within which an object counts as lying in it
+(MoViLan._destination; ours: a bin's, a box's or a bowl's half width)."""
 
 
 @dataclass
@@ -705,6 +708,9 @@ class AgentConfig:
     """A place is unexplored when no panorama was taken within this many metres of it (ours)."""
     behaviour_steps: int = 160
     """Steps one behaviour may take before the agent gives it up and goes on (ours)."""
+    narrow_steps: int = 100
+    """Steps of a behaviour after which a pickup takes a lower-ranked type in view even though the search
+    for the likelier ones has not ended (ours)."""
     start_horizon: float = 30.0
     """ALFRED's episodes start looking 30 degrees down."""
     horizons: tuple = (-30.0, 60.0)
@@ -778,8 +784,12 @@ class Memory:
     """The place types the last GotoLocation named: the first containers a search opens."""
     walked: int = 0
     """Actions of the current hard / arbitrary navigation already taken."""
-    placing: str = ""
-    """The type just put down: the next frame's instance of it nearest the agent is marked as placed."""
+    placing: tuple = ()
+    """(type, x, z, y): the type just put down and the receptacle it went to; the next frame's sighting of
+    that type nearest the receptacle is marked as placed."""
+    wide: bool = False
+    """The current operation may take the lower-ranked types of its argument (Behaviour.close): its search
+    for the types the name most likely means has failed, or took cfg.narrow_steps."""
 
 
 def behaviour_ops(b):
@@ -838,8 +848,10 @@ def agree_on_objects(behaviours):
                 theirs = [t for t in later.objects[0] if t in mine or not mine]   # no name: the later one's
                 if theirs and (not mine or theirs[0] != mine[0]):
                     ranked = tuple(theirs) + tuple(t for t in mine if t not in theirs)
-                    out[i] = b._replace(objects=(ranked,) + tuple(b.objects[1:])) if hasattr(b, "_replace") \
-                        else replace(b, objects=(ranked,) + tuple(b.objects[1:]))
+                    close = (min(len(theirs), later.close[0]) if later.close else 1,) + tuple(b.close[1:])
+                    # (a NamedTuple from eval.py's --parse expert, or a planner.Behaviour dataclass)
+                    changes = dict(objects=(ranked,) + tuple(b.objects[1:]), close=close)
+                    out[i] = b._replace(**changes) if hasattr(b, "_replace") else replace(b, **changes)
                 break
     return out
 
@@ -945,13 +957,16 @@ def forget_nearest(objects, kind, x, z, y):
     return [o for o in objects if o is not gone]
 
 
-def mark_placed(objects, stats, kind):
-    """The object memory with the entry of `kind` the agent just put down marked `placed` (a pick-two task
-    must not pick it up again): the sighting of that type with the most pixels within reach."""
+def mark_placed(objects, stats, kind, x, z, y):
+    """The object memory with the entry of `kind` the agent just put down into the receptacle seen at
+    (x, z, y) marked `placed` (a pick-two task must not pick it up again): the sighting of that type within
+    reach nearest the receptacle, or, when the frame shows none (hidden in a bin), a new entry there."""
     seen = [s for s in stats if s[0] == kind and s[1] > 0]
-    if not seen:
-        return objects
-    best = nearest_entry(objects, kind, *max(seen, key=lambda s: s[1])[4:])
+    if seen:
+        best = nearest_entry(objects, kind, *min(seen, key=lambda s: math.dist(s[4:], (x, z, y)))[4:])
+    else:
+        best = ObjectEntry(kind, x, z, y, key=1 + max((o.key for o in objects), default=0))
+        objects = objects + [best]
     if best is not None:
         best.placed = True
     return objects
@@ -973,18 +988,25 @@ def dead_reckon(pose, last, success, cfg):
     return pose
 
 
-def free_cells(nav, amap, pose, around=3, optimistic=False):
+def free_cells(nav, amap, pose, around=3, optimistic=False, escape=0):
     """The planner's cells in the start frame: (x_cell, z_cell) of every navigable cell, the cells
     stood on, and the unseen cells within `around` cells of the agent (the floor below the camera's
     view), minus registered collisions; `optimistic`: every unseen cell too (a plan through what has
     not been seen yet, taken when the seen cells hold none; a wrong guess costs a collision, which is
-    registered and planned around)."""
+    registered and planned around); `escape`: the mapped obstacles within this many cells of the agent
+    too (a counter's overhang seen from above can box in the cell the agent stands on)."""
     o = nav.shape[0] // 2
-    near = np.zeros(nav.shape, bool)
     r, c = o - pose.z_cell, o + pose.x_cell
-    near[max(r - around, 0):r + around + 1, max(c - around, 0):c + around + 1] = True
+
+    def square(k):
+        box = np.zeros(nav.shape, bool)
+        box[max(r - k, 0):r + k + 1, max(c - k, 0):c + k + 1] = True
+        return box
     unseen = nav == UNKNOWN
-    free = ((nav == NAVIGABLE) | amap.visited | (unseen & (near | optimistic))) & ~amap.collision
+    free = (nav == NAVIGABLE) | amap.visited | (unseen & (square(around) | optimistic))
+    if escape:
+        free |= (nav == OBSTACLE) & square(escape)
+    free &= ~amap.collision
     rows, cols = np.nonzero(free)
     return set(zip((cols - o).tolist(), (o - rows).tolist()))
 
@@ -1086,7 +1108,7 @@ class MoViLan:
         stats = instance_stats(view, mem.pose, cfg, self.map_cfg)
         mem.objects = remember_objects(mem.objects, stats, cfg)
         if mem.placing:
-            mem.objects, mem.placing = mark_placed(mem.objects, stats, mem.placing), ""
+            mem.objects, mem.placing = mark_placed(mem.objects, stats, *mem.placing), ()
         return mem, view, stats
 
     def act(self, observation, memory):
@@ -1127,7 +1149,7 @@ class MoViLan:
     # -- behaviours -----------------------------------------------------------------------------
     def _next_behaviour(self, mem):
         mem.index += 1
-        mem.op, mem.path, mem.tried, mem.searched, mem.retries, mem.walked = 0, [], set(), set(), 0, 0
+        mem.op, mem.path, mem.tried, mem.searched, mem.retries, mem.walked, mem.wide = 0, [], set(), set(), 0, 0, False
         mem.behaviour_start = mem.steps
         mem.ops = behaviour_ops(mem.behaviours[mem.index]) if mem.index < len(mem.behaviours) else []
         if mem.index < len(mem.behaviours) and mem.behaviours[mem.index].subgoal == "Navigate" and any(
@@ -1155,8 +1177,31 @@ class MoViLan:
 
     def _advance(self, mem):
         mem.op += 1
-        mem.path, mem.tried, mem.retries, mem.walked = [], set(), 0, 0
+        mem.path, mem.tried, mem.retries, mem.walked, mem.wide = [], set(), 0, 0, False
         return mem
+
+    def _likely(self, mem, types):
+        """The types of a pickup's argument the agent looks for first: those its name most likely means
+        (Behaviour.close), until the search for them fails (`mem.wide`) or takes cfg.narrow_steps; a
+        lower-ranked type in view ("toilet paper" for "the box of tissues") is no reason to stop looking."""
+        b = mem.behaviours[mem.index]
+        close = getattr(b, "close", ())
+        if mem.wide or not close or not b.objects or tuple(b.objects[0]) != tuple(types) or \
+                mem.steps - mem.behaviour_start >= self.cfg.narrow_steps:
+            return types
+        return tuple(types[:close[0]])
+
+    def _destination(self, mem, name):
+        """(x, z) of the remembered receptacles the pickup's object is to be put into by the next put
+        (its best-ranked known type): an object already lying there is not the one to fetch (a pick-two
+        task's first object, or one that was there from the start), until the search fails (`mem.wide`)."""
+        if name != "PickupObject" or mem.wide:
+            return []
+        later = next((b for b in mem.behaviours[mem.index + 1:] if b.subgoal in ("PutObject", "PickupObject")), None)
+        if later is None or later.subgoal != "PutObject" or len(later.objects) < 2:
+            return []
+        kinds = known_rank(tuple(later.objects[1]), mem.objects, placed=True)[:1]
+        return [(o.x, o.z) for o in mem.objects if o.kind in kinds and o.kind not in SURFACES]
 
     def _run_op(self, mem, view, stats):
         op = mem.ops[mem.op]
@@ -1191,6 +1236,7 @@ class MoViLan:
                 mem.ops = mem.ops[:mem.op] + [("put", SURFACES)] + mem.ops[mem.op:]
                 mem.log.append((mem.steps, mem.index, f"putting the {mem.held} down to free the hand"))
                 return None, mem
+            types = self._likely(mem, types)
             types = tuple(t + "Sliced" for t in types if t in mem.sliced) + tuple(types)
         if kind == "act" and op[1] == "CloseObject" and len(op) < 4:   # "close the door": what was opened last
             if not mem.opened:
@@ -1229,10 +1275,11 @@ class MoViLan:
             elif name == "PutObject":
                 behaviour = mem.behaviours[mem.index]
                 if behaviour.subgoal in ("HeatObject", "CoolObject", "CleanObject"):
-                    mem.ops = [o[:3] + ("stowed", (x, z, 1.2)) if o[:2] == ("act", "PickupObject") else o
-                               for o in mem.ops]
+                    mem.ops = [o[:3] + ("stowed", (x, z, 1.2)) if o[:2] == ("act", "PickupObject") else
+                               o[:3] + ("by the basin", (x, z, 0.8)) if o[2:3] == (("Faucet",),) else o
+                               for o in mem.ops]   # the faucet of that basin runs water into it, not another
                 if behaviour.subgoal == "PutObject" and mem.held:
-                    mem.placing = mem.held   # marked where the next frame shows it (_mark_placed)
+                    mem.placing = (mem.held, x, z, y)   # marked where the next frame shows it (mark_placed)
                 mem.held = ""
             elif name == "SliceObject":
                 mem.sliced = mem.sliced + (kind,)
@@ -1297,10 +1344,13 @@ class MoViLan:
         if here in mem.tried:
             return None
         placed = [(o.kind, o.x, o.z) for o in mem.objects if o.placed]
+        there = self._destination(mem, name)
         for kind in known_rank(types, mem.objects, placed=name != "PickupObject"):
             best = None
             for kind_seen, near, count, k, x, z, y in stats:
                 if kind_seen != kind or near < self.cfg.min_pixels:
+                    continue
+                if any(math.hypot(x - dx, z - dz) < DESTINATION_RADIUS for dx, dz in there):
                     continue
                 if at is not None and math.hypot(at[0] - x, at[1] - z) > (at[2] if len(at) > 2 else 0.6):
                     continue
@@ -1337,19 +1387,17 @@ class MoViLan:
             return action, mem
         pick = mem.ops[mem.op][0] == "act" and mem.ops[mem.op][1] == "PickupObject"
         types = known_rank(types, mem.objects, placed=not pick)   # as _in_reach
+        there = self._destination(mem, "PickupObject" if pick else "")
         entries = [o for o in mem.objects if o.kind in types and not (pick and o.placed)
-                   and (at is None or math.hypot(o.x - at[0], o.z - at[1]) < (at[2] if len(at) > 2 else 0.6))]
+                   and (at is None or math.hypot(o.x - at[0], o.z - at[1]) < (at[2] if len(at) > 2 else 0.6))
+                   and not any(math.hypot(o.x - dx, o.z - dz) < DESTINATION_RADIUS for dx, dz in there)]
         entries.sort(key=lambda o: types.index(o.kind))
         op = mem.ops[mem.op]
         if op[0] == "put" and any(o.placed for o in entries):   # into the bowl it set down itself
             entries = [o for o in entries if o.placed]
         if not entries and len(op) > 4 and op[3] == "stowed":   # not seen in there yet: go to where it was put
             entries = [ObjectEntry(types[0], op[4][0], op[4][1], 0.9, key=-1)]
-        goals = {}
-        for rank, o in enumerate(entries):
-            for g in self._goals(o, cells):
-                if (g, o.key) not in mem.tried and g not in goals:
-                    goals[g] = o
+        goals = self._goal_poses(mem, entries, cells)
         if state in goals:   # at a goal: turn the camera towards the object, then look
             o = goals[state]
             dist = math.hypot(o.x - state[0][0] * self.map_cfg.cell, o.z - state[0][1] * self.map_cfg.cell)
@@ -1361,16 +1409,28 @@ class MoViLan:
                 return "LookUp", mem
             mem.tried.add((state, o.key))
             return self._approach(mem, types, stats, at)
-        if goals:
-            path = planner.astar(cells, state, set(goals))
-            if not path:   # no path over the seen floor: through the unseen cells (Sec. 3.4 collisions)
-                path = planner.astar(free_cells(mem.nav, mem.amap, mem.pose, optimistic=True), state, set(goals))
-            if path:
-                mem.path = path[1:]
-                return path[0], mem
-            for g in goals:
-                mem.tried.add((g, goals[g].key))
+        path = planner.astar(cells, state, set(goals)) if goals else None
+        for wider in (dict(optimistic=True), dict(optimistic=True, escape=2)):
+            if path or not entries:   # no goal or no path over the seen floor: through the unseen cells,
+                break                 # then past the obstacles next to the agent (Sec. 3.4: collisions remap)
+            pool = free_cells(mem.nav, mem.amap, mem.pose, **wider)
+            goals = {**self._goal_poses(mem, entries, pool), **goals}
+            path = planner.astar(pool, state, set(goals)) if goals else None
+        if path:
+            mem.path = path[1:]
+            return path[0], mem
+        for g in goals:
+            mem.tried.add((g, goals[g].key))
         return self._search(mem, types, cells, state)
+
+    def _goal_poses(self, mem, entries, cells):
+        """Planning goal -> object entry: the untried goals of each entry (4 sides, _goals), best-ranked first."""
+        goals = {}
+        for o in entries:
+            for g in self._goals(o, cells):
+                if (g, o.key) not in mem.tried and g not in goals:
+                    goals[g] = o
+        return goals
 
     def _goals(self, o, cells):
         """Planning goals for an object entry: (cell, heading) with the cell free, cfg.stand_min to
@@ -1460,4 +1520,9 @@ class MoViLan:
         if op[0] == "goto":
             mem.log.append((mem.steps, mem.index, f"no {types} found: going on"))
             return None, self._advance(mem)
+        if not mem.wide and op[:2] == ("act", "PickupObject") and (
+                self._likely(mem, op[2]) != tuple(op[2]) or self._destination(mem, "PickupObject")):
+            mem.wide = True   # the likelier types are nowhere: the lower-ranked ones now count
+            mem.log.append((mem.steps, mem.index, f"no {types} found: trying {op[2]}"))
+            return None, mem
         return None, self._give_up(mem, f"no {types} found")

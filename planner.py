@@ -168,6 +168,10 @@ class Behaviour:
     note: str = ""
     """Where an argument came from when the sentence did not say it ("held", "next sentence", "goal"),
     or why a NoOp is one."""
+    close: tuple = ()
+    """Per argument, how many of its leading types score within PlannerConfig.close_ratio of the best
+    (a name with several candidate types, "knife": Knife and ButterKnife); the agent takes the first of
+    them that is in view, and a lower-ranked type only once its search for these has failed."""
 
 
 # --- words ----------------------------------------------------------------------------------
@@ -233,7 +237,7 @@ NAMES = {
     "cell phone": ("CellPhone",), "remote": ("RemoteControl",), "key": ("KeyChain",),
     "keychain": ("KeyChain",), "soap": ("SoapBar", "SoapBottle"), "sponge": ("DishSponge",),
     "rag": ("Cloth",), "towel": ("HandTowel", "Cloth", "Towel"), "washcloth": ("Cloth",),
-    "glass": ("Cup",), "cup": ("Cup", "Mug"), "mug": ("Mug", "Cup"), "coffee cup": ("Mug",),
+    "loaf": ("Bread",), "glass": ("Cup",), "cup": ("Cup", "Mug"), "mug": ("Mug", "Cup"), "coffee cup": ("Mug",),
     "tv": ("Television",), "television": ("Television",), "coffee maker": ("CoffeeMachine",),
     "coffeemaker": ("CoffeeMachine",), "chair": ("ArmChair", "Chair"), "recliner": ("ArmChair",),
     "bureau": ("Dresser",), "chest": ("Dresser",), "salt": ("SaltShaker",), "pepper": ("PepperShaker",),
@@ -314,6 +318,19 @@ NO_THING = {"right", "left", "back", "room", "way", "wall", "side", "end", "corn
 """Words the slot model may tag as an object that name no thing of the house ("walk to the right")."""
 
 
+def split_compound(word, known):
+    """An annotator's run-together name cut where the lists know it ("trashbin" -> ["trash", "bin"],
+    "coffeemug" -> ["coffee", "mug"]): the word itself when known(word) or no cut has a known tail; else
+    the cut whose two words are a known phrase, else the one with the longest known tail."""
+    if known(word) or len(word) < 6:
+        return [word]
+    cuts = [(word[:i], word[i:]) for i in range(3, len(word) - 2)]
+    whole = [c for c in cuts if known(" ".join(c))]
+    tails = [c for c in cuts if known(c[1])]
+    best = whole[0] if whole else max(tails, key=lambda c: len(c[1])) if tails else None
+    return list(best) if best else [word]
+
+
 def name_candidates(words, role="object", graph=None, k=6, room=None, cfg=None):
     """Ranked house types (at most k) that the words of a target_obj / refinement_obj span (with its
     attributes) may name, with scores. role: "object" (what is picked up, heated, toggled...) or
@@ -336,8 +353,10 @@ def name_candidates(words, role="object", graph=None, k=6, room=None, cfg=None):
     if len(ws) > 1 and ws[-1] in THING_PARTS and not any(p in own or p in NAMES or p in mined for p in (
             whole, whole.replace(" ", ""))):
         ws = ws[:-1]  # "fridge door" -> "fridge"; "shower door" is a type
-    if not ws or all(w in THING_PARTS | PART_WORDS | NO_THING for w in ws):
+    if not ws or all(w in THING_PARTS | PART_WORDS | NO_THING for w in ws) and " ".join(ws) not in NAMES:
         return []  # "the door", "the slice", "the right": the context says of what
+    if len(ws) == 1:
+        ws = split_compound(ws[0], lambda q: q in own or q in NAMES or q in mined)
     suffixes = [" ".join(ws[i:]) for i in range(len(ws))]  # longest first
     hand = {}
     for phrase in suffixes:
@@ -598,6 +617,9 @@ class PlannerConfig:
     """For GotoLocation: the place the next sentence acts on (its receptacle, the microwave of heat...)."""
     top: int = 6
     """Candidates kept per argument."""
+    close_ratio: float = 0.5
+    """A type scoring at least this share of the best type's score is one the name may well mean
+    (Behaviour.close; ours, a round value)."""
     name_pseudo_count: float = 3.0
     """Pseudo-counts of the hand-written names (and of a phrase's shorter suffixes) against the aligned
     uses mined for the phrase (name_candidates)."""
@@ -862,7 +884,8 @@ def _compose(records, words=(), goal=frozenset(), held=None):
     if container is None:
         return records
     sub = CONTAINER_SUBGOAL[container]
-    said = bool(set(words) & STATE_WORDS[sub])
+    said = any(w in STATE_WORDS[sub] and not (k and words[k - 1] in DETERMINERS)   # not "the rinsed spoon":
+               for k, w in enumerate(words))                                      # a state already reached
     toggled = any(x["subgoal"] == "ToggleObject" and x["toggle"] != "off" for x in later) and container != "Fridge"
     closed = any(x["subgoal"] == "CloseObject" for x in later) or bool(set(words) & {"wait", "let", "seconds"})
     if said or taken_out or toggled or (sub in goal and closed):
@@ -873,9 +896,16 @@ def _compose(records, words=(), goal=frozenset(), held=None):
     return records
 
 
-def _behaviour(rec, sentence, k):
-    return Behaviour(rec["subgoal"], rec["branch"], tuple(_ranked(s, k) for s in rec["scores"]), tuple(rec["actions"]),
-                     rec["toggle"], dict(rec["words"]), sentence, rec["note"])
+def _close(scores, k, ratio):
+    """How many of the k best types score at least `ratio` of the best one."""
+    top = max(scores.values(), default=0.0)
+    return max(1, sum(s >= ratio * top for s in sorted(scores.values(), reverse=True)[:k])) if top > 0 else 0
+
+
+def _behaviour(rec, sentence, cfg):
+    return Behaviour(rec["subgoal"], rec["branch"], tuple(_ranked(s, cfg.top) for s in rec["scores"]),
+                     tuple(rec["actions"]), rec["toggle"], dict(rec["words"]), sentence, rec["note"],
+                     tuple(_close(s, cfg.top, cfg.close_ratio) for s in rec["scores"]))
 
 
 def main_behaviour(behaviours):
@@ -925,7 +955,7 @@ def annotation_behaviours(goal_parse, step_parses, graph=None, cfg=PlannerConfig
             records.append({"subgoal": "GotoLocation", "branch": "targeted_nav", "scores": [_norm(there)], "where": {},
                             "actions": (), "toggle": "", "words": {}, "note": "next sentence"})
         text = sentences[i] if sentences else " ".join(step_parses[i].words)
-        out.append([_behaviour(r, text, cfg.top) for r in records])
+        out.append([_behaviour(r, text, cfg) for r in records])
     return out
 
 

@@ -137,8 +137,16 @@ def test_words_in_no_list_go_through_label_comparison():
     import models
     assert planner.similarity("cut", "slice") > planner.similarity("cut", "left")
     types = planner.house_types()
-    sims = models.label_similarity(["dustbin"], types)[0]
-    assert planner.name_candidates(["dustbin"])[0][0] == types[int(sims.argmax())]
+    sims = models.label_similarity(["kettlebell"], types)[0]
+    assert planner.name_candidates(["kettlebell"])[0][0] == types[int(sims.argmax())]
+
+
+def test_run_together_names_are_cut_where_the_lists_know_them():
+    # label comparison alone takes "dustbin" for a VacuumCleaner; its tail "bin" is a GarbageCan
+    assert planner.name_candidates(["dustbin"])[0][0] == "GarbageCan"
+    assert planner.name_candidates(["coffeemug"])[0][0] == "Mug"
+    assert planner.split_compound("countertop", lambda q: q in ("countertop", "top")) == ["countertop"]
+    assert planner.split_compound("trashbin", lambda q: q in ("trash bin", "bin")) == ["trash", "bin"]
 
 
 def test_normalise_splits_punctuation_off_alfred_words():
