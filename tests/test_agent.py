@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import eval as E
@@ -133,3 +134,35 @@ def test_one_instruction_exits_0(tmp_path):
     out = run_eval("--scene", "FloorPlan301", "--instruction", "Pick up the alarm clock and turn on the lamp",
                    "--max-steps", "20", tmp_path=tmp_path)
     assert "behaviour:" in out.stdout
+
+
+def test_a_placed_object_is_marked_by_the_receptacle_it_went_into():
+    near_bin = movilan.ObjectEntry("Egg", 1.0, 1.0, 0.3, key=1)
+    far = movilan.ObjectEntry("Egg", 0.0, 0.0, 0.9, key=2)
+    stats = [("Egg", 50, 60, 3, 1.05, 1.0, 0.3), ("Egg", 80, 90, 4, 0.0, 0.0, 0.9)]   # the far one bigger
+    marked = movilan.mark_placed([near_bin, far], stats, "Egg", 1.0, 1.1, 0.4)
+    assert [o.placed for o in marked] == [True, False]
+    hidden = movilan.mark_placed([far], [], "Egg", 1.0, 1.1, 0.4)   # not in view: an entry at the bin
+    assert len(hidden) == 2 and hidden[-1].placed and (hidden[-1].x, hidden[-1].z) == (1.0, 1.1)
+
+
+def test_obstacles_boxing_in_the_agent_are_passable_only_when_escaping():
+    cfg = movilan.MappingConfig()
+    amap = movilan.new_map(cfg)
+    m = cfg.map_size
+    nav = np.full((m, m), movilan.OBSTACLE, np.int8)
+    pose = movilan.Pose(0, 0, 0.0, 30.0)
+    assert movilan.free_cells(nav, amap, pose) == set()
+    assert (1, 0) in movilan.free_cells(nav, amap, pose, escape=2)
+    assert (3, 0) not in movilan.free_cells(nav, amap, pose, escape=2)
+
+
+def test_a_pickup_looks_for_the_likely_types_first():
+    import planner
+    b = planner.Behaviour("PickupObject", "manip_1", (("TissueBox", "ToiletPaper"),), close=(1,))
+    agent = movilan.MoViLan()
+    memory = agent.start(behaviours=[b])
+    memory = agent._next_behaviour(memory)
+    assert agent._likely(memory, ("TissueBox", "ToiletPaper")) == ("TissueBox",)
+    memory.wide = True   # the search for a tissue box failed
+    assert agent._likely(memory, ("TissueBox", "ToiletPaper")) == ("TissueBox", "ToiletPaper")
