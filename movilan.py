@@ -685,6 +685,9 @@ LAMPS = frozenset({"FloorLamp", "DeskLamp"})
 SURFACES = ("CounterTop", "DiningTable", "SideTable", "Desk", "CoffeeTable", "Dresser", "Shelf", "Bed", "Sofa",
             "ArmChair")
 """Where the agent sets down what it holds when the hand must be freed (ours)."""
+PLAN_TIERS = ({}, {"optimistic": True}, {"optimistic": True, "escape": 2})
+"""free_cells' arguments for A*, tried in turn: the seen floor, then unseen cells too, then the mapped
+obstacles next to the agent too."""
 DESTINATION_RADIUS = 0.35
 """Metres (across the floor) from a remembered receptacle within which an object counts as lying in it
 (MoViLan._destination; ours: a bin's, a box's or a bowl's half width)."""
@@ -702,12 +705,18 @@ class AgentConfig:
     min_pixels: int = 24
     """Pixels within reach an instance needs before the agent interacts with it, and pixels a sighting needs
     to enter the object memory (ours: the learned segmentation's specks of a few pixels are mostly wrong)."""
+    receptacle_pixels: int = 150
+    """Pixels within reach a receptacle needs before the agent puts into, opens or closes it (ours: from
+    within reach a bin, a bowl or a drawer front covers several hundred pixels, and smaller specks of these
+    types in the learned segmentation are mostly a thing beside them)."""
     merge_distance: float = 0.4
     """Two sightings of one type closer than this (metres) are one object in the object memory (ours)."""
     explore_spacing: float = 1.5
     """A place is unexplored when no panorama was taken within this many metres of it (ours)."""
     behaviour_steps: int = 160
     """Steps one behaviour may take before the agent gives it up and goes on (ours)."""
+    search_steps: int = 30
+    """Steps a search may spend walking to one closed container to open it before it goes on (ours)."""
     narrow_steps: int = 100
     """Steps of a behaviour after which a pickup takes a lower-ranked type in view even though the search
     for the likelier ones has not ended (ours)."""
@@ -787,6 +796,14 @@ class Memory:
     placing: tuple = ()
     """(type, x, z, y): the type just put down and the receptacle it went to; the next frame's sighting of
     that type nearest the receptacle is marked as placed."""
+    ruled_out: list = field(default_factory=list)
+    """(type, x, z, y) where THOR said the thing the mask hit cannot take the action ('not an Openable
+    object'): what the segmentation calls that type there is something else; its sightings are ignored."""
+    path_tier: int = 0
+    """Which of PLAN_TIERS the current path was planned over (its next MoveAhead is checked on that map)."""
+    op_start: int = 0
+    """The step the current operation began (a search's detour to a container is cut off after
+    cfg.search_steps)."""
     wide: bool = False
     """The current operation may take the lower-ranked types of its argument (Behaviour.close): its search
     for the types the name most likely means has failed, or took cfg.narrow_steps."""
@@ -890,6 +907,17 @@ def same_opened(entry, kind, at):
     if entry[0] != kind or math.hypot(entry[1] - at[0], entry[2] - at[1]) >= open_radius(kind):
         return False
     return len(at) < 3 or kind in ("Fridge", "Microwave") or abs(entry[3] - at[2]) < 0.15
+
+
+def face_mask(mask, depth, margin=0.1):
+    """A door's mask without what stands in front of it: the pixels no nearer than `margin` metres before
+    the mask's median depth (a pepper shaker on the counter below a wall cabinet, taken by the learned
+    segmentation for part of it, would otherwise win ALFRED's mask protocol: 'not an Openable object')."""
+    d = depth[mask]
+    if d.size == 0:
+        return mask
+    face = mask & (depth >= float(np.median(d)) - margin)
+    return face if face.sum() >= 10 else mask
 
 
 def interaction_target(b):
@@ -1150,7 +1178,7 @@ class MoViLan:
     def _next_behaviour(self, mem):
         mem.index += 1
         mem.op, mem.path, mem.tried, mem.searched, mem.retries, mem.walked, mem.wide = 0, [], set(), set(), 0, 0, False
-        mem.behaviour_start = mem.steps
+        mem.behaviour_start = mem.op_start = mem.steps
         mem.ops = behaviour_ops(mem.behaviours[mem.index]) if mem.index < len(mem.behaviours) else []
         if mem.index < len(mem.behaviours) and mem.behaviours[mem.index].subgoal == "Navigate" and any(
                 interaction_target(x) or x.subgoal == "GotoLocation" for x in mem.behaviours[mem.index + 1:]):
@@ -1178,6 +1206,7 @@ class MoViLan:
     def _advance(self, mem):
         mem.op += 1
         mem.path, mem.tried, mem.retries, mem.walked, mem.wide = [], set(), 0, 0, False
+        mem.op_start = mem.steps
         return mem
 
     def _likely(self, mem, types):
@@ -1190,6 +1219,11 @@ class MoViLan:
                 mem.steps - mem.behaviour_start >= self.cfg.narrow_steps:
             return types
         return tuple(types[:close[0]])
+
+    @staticmethod
+    def _ruled_out(mem, kind, x, z, y, radius=0.3):
+        """Whether THOR has refused an action on a `kind` the segmentation saw within `radius` metres of here."""
+        return any(w[0] == kind and math.dist(w[1:], (x, z, y)) < radius for w in mem.ruled_out)
 
     def _destination(self, mem, name):
         """(x, z) of the remembered receptacles the pickup's object is to be put into by the next put
@@ -1218,6 +1252,9 @@ class MoViLan:
                 return action, mem
             mem.surveyed = True
         kind = op[0]
+        if len(op) > 3 and op[3] == "search" and mem.steps - mem.op_start > self.cfg.search_steps:
+            mem.log.append((mem.steps, mem.index, f"the {op[2][0]} to open takes too long to reach: going on"))
+            return None, self._advance(mem)
         if kind == "look":   # hard / arbitrary navigation: the sentence's own actions, in order
             actions = [a for a in op[1] if a in NAVIGATION]
             if mem.walked >= len(actions):
@@ -1258,9 +1295,12 @@ class MoViLan:
         if hit is None:
             return self._approach(mem, types, stats, at)
         kind_seen, k, x, z, y = hit
+        mask = view["instances"] == k
         if kind == "put" and kind_seen in OPENABLE and not self._is_open(mem, kind_seen, (x, z, y)):
-            return ("OpenObject", view["instances"] == k, kind_seen, x, z, y), mem
-        return (name, view["instances"] == k, kind_seen, x, z, y), mem
+            name = "OpenObject"
+        if name in ("OpenObject", "CloseObject") and kind_seen in CLOSED_CONTAINERS:
+            mask = face_mask(mask, np.asarray(view["depth"]))
+        return (name, mask, kind_seen, x, z, y), mem
 
     def _after_interaction(self, mem, success, message):
         name, kind, x, z, y = mem.last
@@ -1308,6 +1348,8 @@ class MoViLan:
         if name in ("ToggleObjectOn", "ToggleObjectOff") and "already" in message:
             return self._advance(mem)
         if op is not None and op[0] in ("act", "put") and wrong_kind(message):
+            mem.ruled_out = mem.ruled_out + [(kind, x, z, y)]
+            mem.objects = forget_nearest(mem.objects, kind, x, z, y)
             at = 2 if op[0] == "act" else 1   # the wrong one of the ranked types: go on with the others
             rest = tuple(t for t in op[at] if t != kind)
             if rest:
@@ -1345,12 +1387,14 @@ class MoViLan:
             return None
         placed = [(o.kind, o.x, o.z) for o in mem.objects if o.placed]
         there = self._destination(mem, name)
+        need = self.cfg.receptacle_pixels if name in ("PutObject", "OpenObject", "CloseObject") else self.cfg.min_pixels
         for kind in known_rank(types, mem.objects, placed=name != "PickupObject"):
             best = None
             for kind_seen, near, count, k, x, z, y in stats:
-                if kind_seen != kind or near < self.cfg.min_pixels:
+                if kind_seen != kind or near < need:
                     continue
-                if any(math.hypot(x - dx, z - dz) < DESTINATION_RADIUS for dx, dz in there):
+                if any(math.hypot(x - dx, z - dz) < DESTINATION_RADIUS for dx, dz in there) or \
+                        self._ruled_out(mem, kind, x, z, y):
                     continue
                 if at is not None and math.hypot(at[0] - x, at[1] - z) > (at[2] if len(at) > 2 else 0.6):
                     continue
@@ -1379,9 +1423,10 @@ class MoViLan:
         state = ((mem.pose.x_cell, mem.pose.z_cell), int(mem.pose.heading) % 360)
         if mem.path:
             action = mem.path.pop(0)
-            if action == "MoveAhead":
+            if action == "MoveAhead":   # the cell ahead still free on the map the path was planned on
                 di, dk = planner.HEADING_STEP[state[1]]
-                if (state[0][0] + di, state[0][1] + dk) not in cells:
+                pool = free_cells(mem.nav, mem.amap, mem.pose, **PLAN_TIERS[mem.path_tier]) if mem.path_tier else cells
+                if (state[0][0] + di, state[0][1] + dk) not in pool:
                     mem.path = []
                     return self._approach(mem, types, stats, at)
             return action, mem
@@ -1390,7 +1435,8 @@ class MoViLan:
         there = self._destination(mem, "PickupObject" if pick else "")
         entries = [o for o in mem.objects if o.kind in types and not (pick and o.placed)
                    and (at is None or math.hypot(o.x - at[0], o.z - at[1]) < (at[2] if len(at) > 2 else 0.6))
-                   and not any(math.hypot(o.x - dx, o.z - dz) < DESTINATION_RADIUS for dx, dz in there)]
+                   and not any(math.hypot(o.x - dx, o.z - dz) < DESTINATION_RADIUS for dx, dz in there)
+                   and not self._ruled_out(mem, o.kind, o.x, o.z, o.y)]
         entries.sort(key=lambda o: types.index(o.kind))
         op = mem.ops[mem.op]
         if op[0] == "put" and any(o.placed for o in entries):   # into the bowl it set down itself
@@ -1409,13 +1455,13 @@ class MoViLan:
                 return "LookUp", mem
             mem.tried.add((state, o.key))
             return self._approach(mem, types, stats, at)
-        path = planner.astar(cells, state, set(goals)) if goals else None
-        for wider in (dict(optimistic=True), dict(optimistic=True, escape=2)):
+        path, mem.path_tier = (planner.astar(cells, state, set(goals)) if goals else None), 0
+        for tier in (1, 2):
             if path or not entries:   # no goal or no path over the seen floor: through the unseen cells,
                 break                 # then past the obstacles next to the agent (Sec. 3.4: collisions remap)
-            pool = free_cells(mem.nav, mem.amap, mem.pose, **wider)
+            pool = free_cells(mem.nav, mem.amap, mem.pose, **PLAN_TIERS[tier])
             goals = {**self._goal_poses(mem, entries, pool), **goals}
-            path = planner.astar(pool, state, set(goals)) if goals else None
+            path, mem.path_tier = (planner.astar(pool, state, set(goals)) if goals else None), tier
         if path:
             mem.path = path[1:]
             return path[0], mem
@@ -1483,6 +1529,7 @@ class MoViLan:
         mem.searched.add((o.kind, round(o.x, 1), round(o.z, 1)))
         mem.log.append((mem.steps, mem.index, f"searching for {types}: opening a {o.kind}"))
         mem.ops = mem.ops[:mem.op] + [("act", "OpenObject", (o.kind,), "search", (o.x, o.z))] + mem.ops[mem.op:]
+        mem.op_start, mem.path = mem.steps, []
         return None, mem
 
     def _search(self, mem, types, cells, state):
@@ -1512,7 +1559,7 @@ class MoViLan:
             path = planner.astar(cells, state, {goal})
             mem.tried.add(("explore", goal[0]))
             if path:
-                mem.path = path[1:]
+                mem.path, mem.path_tier = path[1:], 0
                 mem.log.append((mem.steps, mem.index, f"searching for {types}: exploring {goal[0]}"))
                 return path[0], mem
         if containers and op[0] != "goto":
