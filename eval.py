@@ -657,7 +657,13 @@ def load_agent(row, parse="language", lang_ckpt=None, graph=None):
     segmenter = None
     if not gt_seg:
         segmenter = movilan.load_segmenter(CHECKPOINTS / "seg.pt")
-    agent = movilan.MoViLan(language=language, gcn=gcn, segmenter=segmenter, graph=knowledge)
+    grounding = None
+    if (CHECKPOINTS / "lingunet.pt").exists():
+        grounding = movilan.load_grounding(CHECKPOINTS / "lingunet.pt")
+    else:
+        notes.append("no checkpoints/lingunet.pt (python train.py lingunet): several same-type instances "
+                     "in reach are told apart by size alone")
+    agent = movilan.MoViLan(language=language, gcn=gcn, segmenter=segmenter, graph=knowledge, grounding=grounding)
     return agent, notes, {"gt_seg": gt_seg, "true_map": perfect_map}
 
 

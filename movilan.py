@@ -1070,10 +1070,11 @@ class MoViLan:
     'lastActionSuccess', 'errorMessage'); the +GTSeg ablation adds 'instances' / 'instance_types', the
     +PerfectMap one 'true_map' (the true egocentric window, heading up)."""
 
-    def __init__(self, cfg=None, map_cfg=None, language=None, gcn=None, segmenter=None, graph=None):
+    def __init__(self, cfg=None, map_cfg=None, language=None, gcn=None, segmenter=None, graph=None, grounding=None):
         self.cfg = cfg or AgentConfig()
         self.map_cfg = map_cfg or MappingConfig()
         self.language, self.gcn, self.segmenter, self.graph = language, gcn, segmenter, graph
+        self.grounding = grounding   # a GroundingModel (load_grounding): picks one of several same-type instances
 
     # -- the instruction -------------------------------------------------------------------------
     def start(self, task_desc="", high_descs=(), behaviours=None):
@@ -1278,7 +1279,11 @@ class MoViLan:
         if kind == "act" and op[1] == "CloseObject" and len(op) < 4:   # "close the door": what was opened last
             if not mem.opened:
                 return None, self._advance(mem)
-            if not any(o[0] in types for o in mem.opened):
+            opened = tuple(t for t in types if any(o[0] == t for o in mem.opened))
+            if opened and opened != tuple(types):   # "close it": of the ranked types, one the agent opened
+                mem.ops = mem.ops[:mem.op] + [op[:2] + (opened,) + op[3:]] + mem.ops[mem.op + 1:]
+                return None, mem
+            if not opened:
                 last = mem.opened[-1]
                 op = ("act", "CloseObject", (last[0],), "last opened", (last[1], last[2], open_radius(last[0])))
                 mem.ops = mem.ops[:mem.op] + [op] + mem.ops[mem.op + 1:]
@@ -1291,7 +1296,7 @@ class MoViLan:
         if kind == "put" and not mem.held:
             return None, self._give_up(mem, "nothing held to put")
         at = op[4] if len(op) > 4 else None
-        hit = self._in_reach(stats, types, mem, name, at)
+        hit = self._in_reach(stats, types, mem, name, at, view)
         if hit is None:
             return self._approach(mem, types, stats, at)
         kind_seen, k, x, z, y = hit
@@ -1378,7 +1383,7 @@ class MoViLan:
     def _is_open(self, mem, kind, at):
         return any(same_opened(o, kind, at) for o in mem.opened)
 
-    def _in_reach(self, stats, types, mem, name="", at=None):
+    def _in_reach(self, stats, types, mem, name="", at=None, view=None):
         """(type, instance id, x, z, y) of the best instance of the first type (in rank order) in view within
         reach: most pixels within reach; for a pickup not one the agent placed itself, for an open not
         one it opened, for a close the one it opened; `at` (x, z): only the instance there."""
@@ -1389,7 +1394,7 @@ class MoViLan:
         there = self._destination(mem, name)
         need = self.cfg.receptacle_pixels if name in ("PutObject", "OpenObject", "CloseObject") else self.cfg.min_pixels
         for kind in known_rank(types, mem.objects, placed=name != "PickupObject"):
-            best = None
+            best, fits = None, []
             for kind_seen, near, count, k, x, z, y in stats:
                 if kind_seen != kind or near < need:
                     continue
@@ -1407,11 +1412,30 @@ class MoViLan:
                         p[0] == kind and math.hypot(p[1] - x, p[2] - z) < 0.3 for p in placed):
                     continue   # into the bowl it set down itself, not another one
                 score = near + (10 ** 6 if name == "CloseObject" and was_opened else 0)
+                fits.append((score, k, x, z, y))
                 if best is None or score > best[0]:
                     best = (score, k, x, z, y)
+            if len(fits) > 1 and name == "PickupObject" and view is not None:
+                best = self._grounded(mem, view, kind, fits) or best
             if best is not None:
                 return (kind,) + best[1:]
         return None
+
+    def _grounded(self, mem, view, kind, fits):
+        """Of 2+ instances of `kind` within reach, the one the sentence's words refer to (LingUNet, Sec. 5:
+        "the mug to the left of the coffee machine"), or None when the agent has no grounding model or the
+        sentence says nothing that tells them apart (no relation or landmark words)."""
+        b = mem.behaviours[mem.index]
+        words = getattr(b, "words", {}) or {}
+        if self.grounding is None or not any(words.get(s) for s in ("target_rel", "refinement_obj", "target_attri")):
+            return None
+        labelled = [(w, s) for s in models.GROUNDING_SLOTS for w in words.get(s, [])]
+        ids = {f[1] for f in fits}
+        instances = np.asarray(view["instances"])
+        chosen = ground(self.grounding, np.asarray(view["rgb"]), labelled, np.where(np.isin(instances, list(ids)),
+                        instances, 0), {k: kind for k in ids}, [kind])
+        mem.log.append((mem.steps, mem.index, f"grounding: {len(fits)} {kind}s in reach, the words pick {chosen}"))
+        return next((f for f in fits if f[1] == chosen), None)
 
     # -- navigation -----------------------------------------------------------------------------
     def _approach(self, mem, types, stats, at=None):
@@ -1458,7 +1482,9 @@ class MoViLan:
         path, mem.path_tier = (planner.astar(cells, state, set(goals)) if goals else None), 0
         for tier in (1, 2):
             if path or not entries:   # no goal or no path over the seen floor: through the unseen cells,
-                break                 # then past the obstacles next to the agent (Sec. 3.4: collisions remap)
+                break                 # then, boxed in, past the obstacles next to it (Sec. 3.4: collisions remap)
+            if tier == 2 and any((state[0][0] + di, state[0][1] + dk) in pool for di, dk in planner.HEADING_STEP.values()):
+                break   # a free cell beside it: not boxed in
             pool = free_cells(mem.nav, mem.amap, mem.pose, **PLAN_TIERS[tier])
             goals = {**self._goal_poses(mem, entries, pool), **goals}
             path, mem.path_tier = (planner.astar(pool, state, set(goals)) if goals else None), tier
