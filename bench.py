@@ -298,8 +298,8 @@ def bench_agent(n_episodes=2, seed=0):
 
 def bench_ground(ckpt=None, n=30):
     """Milliseconds of LingUNet for one 300x300 frame on one thread, on top of the backbone pass it
-    shares with segmentation (kernels, decoder, softmax over the frame's pixels, mass per instance),
-    and of the backbone pass itself. Expressions from unseen-room frames; an untrained LingUNet (same
+    shares with segmentation (the class shares of the segmentation's map when LingUNet reads them,
+    kernels, decoder, softmax over the frame's pixels, mass per instance), and of the backbone pass itself. Expressions from unseen-room frames; an untrained LingUNet (same
     cost) when the checkpoint is absent."""
     import torch
     import models
@@ -308,19 +308,21 @@ def bench_ground(ckpt=None, n=30):
     torch.set_num_threads(1)
     backbone = models.load_efficientnet_lite0(models.EfficientNetLite0()).eval()
     if ckpt and Path(ckpt).exists():
-        lingunet = models.load_lingunet(ckpt)
+        model = movilan.load_grounding(ckpt, backbone)
     else:
-        lingunet = models.LingUNet(models.LingUNetConfig()).eval()
-    model = movilan.GroundingModel(backbone, lingunet)
+        model = movilan.GroundingModel(backbone, models.LingUNet(models.LingUNetConfig()).eval())
+    lingunet = model.lingunet
     examples = [e for e in grounding_data.examples("unseen", 40, 0) if len(e.candidates) > 1][:10]
     x = [torch.from_numpy(e.rgb).permute(2, 0, 1)[None] for e in examples]
     with torch.no_grad():
         feats = [models.backbone_features(backbone, xi, lingunet.cfg.encoder_size) for xi in x]
+        # the segmentation's class map, which the agent computes for every frame anyway
+        classes = [model.segmenter.classify(xi)[0] if model.segmenter is not None else None for xi in x]
 
     def ground(i):
         e = examples[i]
         movilan.ground(model, e.rgb, list(zip(e.words, e.slots)), e.instances, e.instance_types,
-                       [e.instance_types[e.target]], features=feats[i])
+                       [e.instance_types[e.target]], features=feats[i], classes=classes[i])
 
     with torch.no_grad():
         lu = median_ms(n, len(examples), ground)

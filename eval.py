@@ -1579,7 +1579,8 @@ def add_agent_flags(p):
 
 # Grounding (issue 13): LingUNet's choice among 2+ instances of the target's type in view, on
 # expressions generated in unseen-room frames (house/grounding_data.py), with the ground-truth
-# instance masks (the figure measures the grounding, not the segmentation under it).
+# instance masks (the figure measures the grounding, not the segmentation under it). A LingUNet
+# that reads the segmentation's classes gets the U-Net's (checkpoints/seg.pt), as the agent would.
 # ---------------------------------------------------------------------------------------
 
 def eval_grounding(ckpt: Path, n: int = 300, seed: int = 0, split: str = "unseen", size: int | None = None) -> dict:
@@ -1595,7 +1596,7 @@ def eval_grounding(ckpt: Path, n: int = 300, seed: int = 0, split: str = "unseen
     except FileNotFoundError as e:
         print(f"eval.py: {e}", file=sys.stderr)
         raise SystemExit(2) from None
-    right, chance, frames, last, feats = 0, 0.0, 0, None, None
+    right, chance, frames, last, feats, classes = 0, 0.0, 0, None, None, None
     per_relation = {}
     t0 = time.perf_counter()
     done = 0
@@ -1607,9 +1608,11 @@ def eval_grounding(ckpt: Path, n: int = 300, seed: int = 0, split: str = "unseen
                 last, frames = ex.rgb, frames + 1
                 x = torch.from_numpy(ex.rgb).permute(2, 0, 1)[None]
                 feats = models.backbone_features(model.backbone, x, model.lingunet.cfg.encoder_size)
+                if model.segmenter is not None:          # the U-Net's classes, not the true ones
+                    classes = model.segmenter.classify(x)[0]
             kind = ex.instance_types[ex.target]
             chosen = movilan.ground(model, ex.rgb, list(zip(ex.words, ex.slots)), ex.instances,
-                                    ex.instance_types, [kind], features=feats)
+                                    ex.instance_types, [kind], features=feats, classes=classes)
             ok = chosen == ex.target
             right += ok
             chance += 1 / len(ex.candidates)

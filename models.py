@@ -1429,6 +1429,14 @@ class LingUNetConfig:
     full_conv_from: int = 2
     """Decoder steps at this level and coarser (0: stride 4 ... 3: stride 32) use two full 3x3
     convolutions; the finer ones a 1x1 and a depthwise 3x3 (ours: the cost is at the fine levels)."""
+    classes: tuple = ()
+    """Class names of the segmentation U-Net whose per-pixel classes LingUNet reads beside the backbone
+    maps, index = class id (ours; () reads none): the share of each class in every cell, embedded by a
+    learnt 1x1 map, joins each level's reduced maps, so a slot kernel made from "coffee machine" can
+    pick out the landmark's class, which the frozen ImageNet maps at 160 px tell poorly. The agent runs
+    this segmentation on every frame anyway."""
+    class_dim: int = 32
+    """Width of the class embedding appended to each level's reduced maps (when `classes` is set)."""
 
 
 def decoder_step(c_in: int, c_out: int, full: bool) -> nn.Sequential:
@@ -1494,6 +1502,23 @@ def coord_channels(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([x, torch.stack([xs, ys])[None].expand(B, 2, H, W)], 1)
 
 
+def class_fractions(classes: torch.Tensor, n: int, size: tuple[int, int]) -> torch.Tensor:
+    """Per-pixel class ids (B, H, W) -> (B, n, h, w): the share of each cell's pixels of each class
+    (cell (r, c) holds the pixels with row * h // H == r and column * w // W == c); ids outside
+    0..n-1 count as no class. One bincount for the whole batch."""
+    B, H, W = classes.shape
+    h, w = size
+    rows = torch.arange(H, device=classes.device) * h // H                   # (H,)
+    cols = torch.arange(W, device=classes.device) * w // W                   # (W,)
+    cell = (rows[:, None] * w + cols[None, :]).expand(B, H, W)                # (B, H, W)
+    batch = torch.arange(B, device=classes.device)[:, None, None] * (h * w)
+    known = (classes >= 0) & (classes < n)
+    index = ((batch + cell) * n + classes.clamp(0, n - 1))[known]
+    counts = torch.bincount(index, minlength=B * h * w * n).view(B, h, w, n).float()
+    pixels = torch.bincount(cell[0].flatten(), minlength=h * w).view(1, h, w, 1).float()
+    return (counts / pixels).permute(0, 3, 1, 2)                             # (B, n, h, w)
+
+
 def apply_slot_kernels(kernel: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
     """G = K * F for every sample at once: kernel (B, K, R) a 1x1 convolution per sample, features
     (B, R, h, w) -> (B, K, h, w); one einsum, no loop over the batch (as HLSM's lingunet_5)."""
@@ -1513,8 +1538,13 @@ class LingUNet(nn.Module):
         text = len(cfg.slots) * cfg.phrases * d
         self.reduce = nn.ModuleList(nn.Sequential(nn.Conv2d(c, R, 1), nn.BatchNorm2d(R), nn.ReLU(inplace=True))
                                     for c in cfg.feature_channels)
+        E = cfg.class_dim if cfg.classes else 0
+        self.class_embedding = nn.Conv2d(len(cfg.classes), E, 1, bias=False) if cfg.classes else None
+        if self.class_embedding is not None:
+            nn.init.normal_(self.class_embedding.weight)     # a pixel of one class gets an O(1) code
         self.text_layer = nn.Sequential(nn.Linear(text, cfg.text_hidden), nn.ReLU(inplace=True))
-        self.kernels = nn.ModuleList(nn.Linear(cfg.text_hidden, K * R) for _ in cfg.feature_channels)  # K1..K4
+        self.kernels = nn.ModuleList(nn.Linear(cfg.text_hidden, K * (R + E))
+                                     for _ in cfg.feature_channels)                          # K1..K4
         c = 2 if cfg.coords else 0
         n = len(cfg.feature_channels)
         self.decoder = nn.ModuleList(decoder_step(K + (0 if i == n - 1 else D) + c, D, full=i >= cfg.full_conv_from)
@@ -1533,15 +1563,23 @@ class LingUNet(nn.Module):
         return self.text_layer(phrase.flatten(1))                            # (B, text_hidden)
 
     def forward(self, features: list[torch.Tensor], word_ids: torch.Tensor,
-                word_mask: torch.Tensor) -> torch.Tensor:
-        """features: the backbone maps [(B, C_i, h_i, w_i)] at strides 4, 8, 16, 32 -> logits (B, h_1, w_1)."""
+                word_mask: torch.Tensor, classes: torch.Tensor | None = None) -> torch.Tensor:
+        """features: the backbone maps [(B, C_i, h_i, w_i)] at strides 4, 8, 16, 32; classes: the
+        segmentation's class shares (B, n_classes, h_1, w_1) (`class_fractions`), needed when
+        cfg.classes is set -> logits (B, h_1, w_1)."""
         t = self.text(word_ids, word_mask)                                   # (B, T)
         B = t.shape[0]
-        R, K = self.cfg.reduce_channels, self.cfg.kernel_channels
+        K = self.cfg.kernel_channels
+        if self.class_embedding is not None:
+            if classes is None:
+                raise ValueError("LingUNet: this model reads the segmentation's classes; pass classes=")
+            code = self.class_embedding(classes)                             # (B, E, h_1, w_1)
         G = []
         for f, reduce, make_kernel in zip(features, self.reduce, self.kernels):
             f = reduce(f)                                                    # (B, R, h_i, w_i)
-            kernel = make_kernel(t).view(B, K, R)                            # (B, K, R): a 1x1 kernel per sample
+            if self.class_embedding is not None:                             # the class codes, area-pooled
+                f = torch.cat([f, F.adaptive_avg_pool2d(code, f.shape[-2:])], 1)   # (B, R + E, h_i, w_i)
+            kernel = make_kernel(t).view(B, K, f.shape[1])                   # (B, K, R + E): a 1x1 kernel per sample
             kernel = F.normalize(kernel, dim=-1)
             G.append(apply_slot_kernels(kernel, f))                          # (B, K, h_i, w_i), G_i
         h = None

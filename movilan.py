@@ -620,41 +620,66 @@ def disambiguate_by_pixels(backbone, word, rgb, instances, candidate_ids, bank=D
 
 # LingUNet grounding [MoViLan Sec. 5]: when more than one instance of the wanted type is in view, the
 # instance of the segmentation with the largest share of LingUNet's probability mass is the one meant.
+# A LingUNet trained with the segmentation's classes (LingUNetConfig.classes, ours) also reads the
+# U-Net's class per pixel, the one the agent's segmentation computes for the frame anyway.
+DEFAULT_SEGMENTER = Path(__file__).resolve().parent / "checkpoints" / "seg.pt"
+
+
 class GroundingModel(NamedTuple):
     backbone: "models.EfficientNetLite0"   # frozen ImageNet weights (the pass segmentation shares)
     lingunet: "models.LingUNet"
+    segmenter: "models.SegmentationUNet | None" = None   # the class map's source, when LingUNet reads one
 
 
-def load_grounding(path, backbone=None):
-    """LingUNet from `python train.py lingunet`'s checkpoint, on the pip package's backbone."""
+def load_grounding(path, backbone=None, segmenter=DEFAULT_SEGMENTER):
+    """LingUNet from `python train.py lingunet`'s checkpoint, on the pip package's backbone; when it
+    reads the segmentation's classes, also the U-Net of `segmenter` (a path or a loaded model), whose
+    classes must be the ones LingUNet was trained with."""
     if backbone is None:
         backbone = models.load_efficientnet_lite0(models.EfficientNetLite0()).eval()
-    return GroundingModel(backbone, models.load_lingunet(path))
+    lingunet = models.load_lingunet(path)
+    if not lingunet.cfg.classes:
+        return GroundingModel(backbone, lingunet)
+    if not isinstance(segmenter, torch.nn.Module):
+        segmenter = models.load_segmentation_unet(segmenter)
+    if tuple(segmenter.cfg.classes) != tuple(lingunet.cfg.classes):
+        raise ValueError(f"{path}: LingUNet was trained on another segmentation's classes "
+                         f"({len(lingunet.cfg.classes)} against the U-Net's {len(segmenter.cfg.classes)})")
+    return GroundingModel(backbone, lingunet, segmenter)
 
 
 @torch.no_grad()
-def grounding_map(model, rgb, words, features=None):
+def grounding_map(model, rgb, words, features=None, classes=None):
     """(H, W) probability over the frame's pixels of being the object the labelled words mean.
     rgb (H, W, 3) uint8; words: [(word, slot label)]; features: the backbone maps at strides 2..32
-    if the segmentation pass already made them."""
+    if the segmentation pass already made them; classes: the segmentation U-Net's class id per
+    pixel (H, W) if already computed (`SegmentationUNet.classify`), else LingUNets that read it run
+    model.segmenter on the frame."""
     cfg = model.lingunet.cfg
+    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]     # (1, 3, H, W)
     if features is None:
-        x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
         features = models.backbone_features(model.backbone, x, cfg.encoder_size)
+    shares = None
+    if cfg.classes:
+        if classes is None:
+            classes = model.segmenter.classify(x)[0]
+        shares = models.class_fractions(torch.as_tensor(np.asarray(classes), dtype=torch.long)[None],
+                                        len(cfg.classes), features[1].shape[-2:])      # (1, n, h, w)
     ids, mask = models.encode_grounding_text([([w for w, _ in words], [s for _, s in words])], cfg)
-    logits = model.lingunet(features[1:5], ids, mask)                       # (1, h, w)
+    logits = model.lingunet(features[1:5], ids, mask, shares)                 # (1, h, w)
     return models.LingUNet.probabilities(logits, rgb.shape[:2])[0]          # (H, W)
 
 
-def ground(model, rgb, words, instances, instance_types, candidate_types, features=None):
+def ground(model, rgb, words, instances, instance_types, candidate_types, features=None, classes=None):
     """The instance id the labelled words [(word, slot)] refer to among the instances of
     candidate_types in view (instances: (H, W) ids; instance_types: id -> type), or None when none
-    is in view. One candidate is returned without running LingUNet."""
+    is in view. One candidate is returned without running LingUNet. features / classes: the
+    backbone maps and the U-Net's class ids of this frame when the caller has them (see grounding_map)."""
     present = set(np.unique(instances).tolist())
     ids = sorted(i for i, t in instance_types.items() if t in set(candidate_types) and i in present)
     if len(ids) <= 1:
         return ids[0] if ids else None
-    p = grounding_map(model, rgb, words, features)
+    p = grounding_map(model, rgb, words, features, classes)
     mass = models.instance_mass(p, torch.from_numpy(np.asarray(instances)), max(present) + 1)
     return max(ids, key=lambda i: float(mass[i]))
 

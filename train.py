@@ -519,23 +519,30 @@ class GroundingSet(NamedTuple):
     masks: list               # (n_candidates, h_1, w_1) float16 per expression: area-pooled candidate masks
     target: torch.Tensor      # (N,) index of the target among its candidates
     examples: list            # the GroundingExamples (frames dropped for the training set)
+    classes: list | None = None   # (H, W) uint8 per frame: the segmentation U-Net's class ids, or None
 
 
 def grounding_set(split: str, n: int, seed: int, backbone, encoder_size: int, keep_frames: bool = False,
-                  bank: dict | None = None, bank_per_type: int = 0, size: int | None = None) -> GroundingSet:
+                  bank: dict | None = None, bank_per_type: int = 0, size: int | None = None,
+                  segmenter=None) -> GroundingSet:
     """Generate n expressions of rooms(split), run the backbone once per frame, pool the candidate
-    masks to the stride-4 grid. `bank`, when given, collects up to bank_per_type crops per type."""
+    masks to the stride-4 grid. `bank`, when given, collects up to bank_per_type crops per type;
+    `segmenter` (a SegmentationUNet), when given, gives each frame's class ids."""
     import numpy as np
     import torch.nn.functional as F
     from house import grounding_data
     from models import backbone_features
     feats, frame_of, texts, masks, target, kept, last = [[], [], [], []], [], [], [], [], [], None
+    classes = [] if segmenter is not None else None
     t0 = time.perf_counter()
     for i, ex in enumerate(grounding_data.examples(split, n, seed, size=size)):
         if ex.rgb is not last:
             last = ex.rgb
+            x = torch.from_numpy(ex.rgb).permute(2, 0, 1)[None]
             with torch.no_grad():
-                f = backbone_features(backbone, torch.from_numpy(ex.rgb).permute(2, 0, 1)[None], encoder_size)
+                f = backbone_features(backbone, x, encoder_size)
+                if classes is not None:
+                    classes.append(segmenter.classify(x)[0].to(torch.uint8))      # (H, W)
             for level, m in zip(feats, f[1:5]):
                 level.append(m.half())
             if bank is not None:
@@ -551,7 +558,7 @@ def grounding_set(split: str, n: int, seed: int, backbone, encoder_size: int, ke
             print(f"  {split}: {i + 1}/{n} expressions, {len(feats[0])} frames "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
     return GroundingSet([torch.cat(level) for level in feats], torch.tensor(frame_of), texts, masks,
-                        torch.tensor(target), kept)
+                        torch.tensor(target), kept, classes)
 
 
 def collect_crops(bank: dict, ex, per_type: int, min_pixels: int = 400, side: int = 96) -> None:
@@ -590,16 +597,21 @@ def grounding_losses(model, data: GroundingSet, idx: list[int], flip: list[bool]
     """Pixel cross-entropy (the target's mask as a distribution), the instance-choice cross-entropy
     (log of each candidate's probability mass, the target's against the others') and the right choices.
     `flip` mirrors an expression's frame left-right (its backbone maps and masks, and 'left' <-> 'right')."""
-    from models import encode_grounding_text
+    from models import class_fractions, encode_grounding_text
     flip = flip or [False] * len(idx)
     frames = data.frame[idx]
     feats = [level[frames].float() for level in data.features]
     mirror = torch.tensor(flip)
     feats = [torch.where(mirror[:, None, None, None], f.flip(-1), f) for f in feats]
+    shares = None
+    if model.cfg.classes:                    # the U-Net's class shares per stride-4 cell, mirrored alike
+        ids = torch.stack([data.classes[int(k)] for k in frames]).long()               # (B, H, W)
+        shares = class_fractions(ids, len(model.cfg.classes), feats[0].shape[-2:])      # (B, n, h, w)
+        shares = torch.where(mirror[:, None, None, None], shares.flip(-1), shares)
     texts = [([MIRRORED.get(w, w) for w in data.texts[i][0]] if f else data.texts[i][0], data.texts[i][1])
              for i, f in zip(idx, flip)]
     ids, mask = encode_grounding_text(texts, model.cfg)
-    logits = model(feats, ids, mask)                                         # (B, h, w)
+    logits = model(feats, ids, mask, shares)                                 # (B, h, w)
     logp = logits.flatten(1).log_softmax(-1)                                 # (B, h*w)
     pixel, choice, right = [], [], 0
     for b, i in enumerate(idx):
@@ -627,25 +639,34 @@ def grounding_dev_accuracy(model, data: GroundingSet, batch_size: int = 64) -> d
 
 def train_lingunet(out: Path, model_cfg, cfg: LingUNetTrainConfig, bank_dir: Path | None = None,
                    command: str = "", size: int | None = None, data_cache: Path | None = None,
-                   init: Path | None = None) -> dict:
+                   init: Path | None = None, segmentation: Path | None = None) -> dict:
+    """`segmentation`: a train.py seg checkpoint whose class per pixel LingUNet reads beside the
+    backbone maps (LingUNetConfig.classes), or None for the backbone maps alone."""
     import numpy as np
-    from models import EfficientNetLite0, LingUNet, load_efficientnet_lite0, normalize_word
+    from models import EfficientNetLite0, LingUNet, load_efficientnet_lite0, load_segmentation_unet, normalize_word
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     t0 = time.perf_counter()
     backbone = load_efficientnet_lite0(EfficientNetLite0()).eval()
+    segmenter = load_segmentation_unet(segmentation) if segmentation is not None else None
+    if segmenter is not None:
+        model_cfg = replace(model_cfg, classes=tuple(segmenter.cfg.classes))
     bank = {} if bank_dir is not None else None
     print(f"train.py lingunet: {torch.get_num_threads()} threads", flush=True)
     if data_cache is not None and Path(data_cache).exists():
         cached = torch.load(data_cache, weights_only=False)
         train, dev, bank = cached["train"], cached["dev"], cached["bank"] if bank is not None else None
         print(f"data: read from {data_cache}", flush=True)
+        if segmenter is not None and train.classes is None:
+            raise SystemExit(f"train.py lingunet: {data_cache} holds no segmentation classes; "
+                             f"use another --data-cache (or --no-classes)")
     else:
         print(f"generating {cfg.examples} expressions in rooms('training') and {cfg.dev_examples} in "
               f"rooms('dev')", flush=True)
         train = grounding_set("training", cfg.examples, cfg.seed, backbone, model_cfg.encoder_size,
-                              bank=bank, bank_per_type=cfg.bank_per_type, size=size)
-        dev = grounding_set("dev", cfg.dev_examples, cfg.seed, backbone, model_cfg.encoder_size, size=size)
+                              bank=bank, bank_per_type=cfg.bank_per_type, size=size, segmenter=segmenter)
+        dev = grounding_set("dev", cfg.dev_examples, cfg.seed, backbone, model_cfg.encoder_size, size=size,
+                            segmenter=segmenter)
         if data_cache is not None:
             save_atomic({"train": train, "dev": dev, "bank": bank or {}}, data_cache)
     vocab = sorted({normalize_word(w) for words, slots in train.texts for w, s in zip(words, slots)
@@ -1058,6 +1079,13 @@ def main() -> int:
                          "exists (for trying settings; not the data of a fresh run)")
     lu.add_argument("--weight-decay", type=float, default=ld.weight_decay, help="AdamW weight decay (default: %(default)s)")
     lu.add_argument("--no-coords", action="store_true", help="do not give the decoder the pixels' (x, y)")
+    lu.add_argument("--segmentation", type=Path, default=ROOT / "checkpoints" / "seg.pt", metavar="CKPT",
+                    help="segmentation U-Net whose class per pixel LingUNet reads beside the backbone maps "
+                         "(default: %(default)s)")
+    lu.add_argument("--no-classes", action="store_true",
+                    help="read the backbone maps alone (LingUNet as the paper draws it)")
+    lu.add_argument("--class-dim", type=int, default=LingUNetConfig.class_dim,
+                    help="width of the class embedding (default: %(default)s)")
     lu.add_argument("--init", type=Path, metavar="CKPT",
                     help="start from this LingUNet checkpoint (trained on the same --data-cache)")
     lu.add_argument("--size", type=int, default=None, help="frame side (default: ALFRED's 300; for smoke tests)")
@@ -1119,19 +1147,21 @@ def main() -> int:
             return 2
     elif args.command == "lingunet":
         for flag, value in (("--examples", args.examples), ("--dev-examples", args.dev_examples),
-                            ("--batch-size", args.batch_size), ("--eval-every", args.eval_every)):
+                            ("--batch-size", args.batch_size), ("--eval-every", args.eval_every),
+                            ("--class-dim", args.class_dim)):
             if value < 1:
                 print(f"train.py lingunet: {flag} must be at least 1, not {value}", file=sys.stderr)
                 return 2
         try:
-            train_lingunet(args.out, LingUNetConfig(coords=not args.no_coords),
+            train_lingunet(args.out, LingUNetConfig(coords=not args.no_coords, class_dim=args.class_dim),
                            LingUNetTrainConfig(examples=args.examples, dev_examples=args.dev_examples,
                                                steps=args.steps, minutes=args.minutes, batch_size=args.batch_size,
                                                lr=args.lr, choice_weight=args.choice_weight,
                                                weight_decay=args.weight_decay,
                                                eval_every=args.eval_every, seed=args.seed),
                            args.image_bank, command=" ".join(["python", "train.py", *sys.argv[1:]]), size=args.size,
-                           data_cache=args.data_cache, init=args.init)
+                           data_cache=args.data_cache, init=args.init,
+                           segmentation=None if args.no_classes else args.segmentation)
         except FileNotFoundError as e:
             print(f"train.py lingunet: {e}", file=sys.stderr)
             return 2

@@ -4,6 +4,7 @@ import importlib.util
 import json
 import subprocess
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +48,46 @@ def test_lingunet_output_and_probabilities():
     inst[:, 150:] = 2
     mass = models.instance_mass(p[0], inst, 3)
     assert abs(float(mass.sum()) - 1) < 1e-4 and mass[1] == 0
+
+
+def test_class_fractions_are_the_area_pooled_one_hot_map():
+    torch.manual_seed(0)
+    ids = torch.randint(0, 5, (2, 8, 12))
+    one_hot = F.one_hot(ids, 5).permute(0, 3, 1, 2).float()                   # (2, 5, 8, 12)
+    shares = models.class_fractions(ids, 5, (4, 3))
+    assert torch.allclose(shares, F.adaptive_avg_pool2d(one_hot, (4, 3)), atol=1e-6)
+    ids[0, :2, :4] = 7                                                       # an unknown class: no share
+    assert torch.allclose(models.class_fractions(ids, 5, (4, 3))[0, :, 0, 0].sum(), torch.tensor(0.0))
+
+
+def test_lingunet_reads_the_segmentation_classes(tmp_path):
+    cfg = models.LingUNetConfig(vocab=("[UNK]", "mug", "left", "bowl"), classes=("Mug", "Bowl", "Floor"))
+    model = models.LingUNet(cfg).eval()
+    ids, mask = models.encode_grounding_text([("the mug left of the bowl".split(),
+                                               "O target_obj refinement_rel O O refinement_obj".split())], cfg)
+    feats = [torch.randn(1, c, 40 // 2 ** i, 40 // 2 ** i) for i, c in enumerate(cfg.feature_channels)]
+    classes = torch.zeros(1, 80, 80, dtype=torch.long)
+    classes[:, 20:40, 50:70] = 1
+    with pytest.raises(ValueError, match="classes="):
+        model(feats, ids, mask)
+    with torch.no_grad():
+        a = model(feats, ids, mask, models.class_fractions(classes, 3, (40, 40)))
+        b = model(feats, ids, mask, models.class_fractions(torch.full_like(classes, 2), 3, (40, 40)))
+    assert a.shape == (1, 40, 40) and not torch.allclose(a, b)
+    # through movilan.ground, with the class map handed over, and a U-Net of other classes refused
+    ckpt = tmp_path / "lu.pt"
+    torch.save({"model": model.state_dict(), "config": asdict(cfg)}, ckpt)
+    other = models.SegmentationUNet(models.SegmentationUNetConfig(classes=("Mug", "Cup", "Floor")))
+    with pytest.raises(ValueError, match="another segmentation"):
+        movilan.load_grounding(ckpt, backbone=other.backbone, segmenter=other)
+    same = models.SegmentationUNet(models.SegmentationUNetConfig(classes=cfg.classes))
+    g = movilan.load_grounding(ckpt, backbone=same.backbone, segmenter=same)
+    rgb = np.zeros((80, 80, 3), np.uint8)
+    instances = np.zeros((80, 80), np.int32)
+    instances[:, :40], instances[:, 40:] = 1, 2
+    words = list(zip("the mug left of the bowl".split(), "O target_obj refinement_rel O O refinement_obj".split()))
+    chosen = movilan.ground(g, rgb, words, instances, {1: "Mug", 2: "Mug"}, ["Mug"], classes=classes[0].numpy())
+    assert chosen in (1, 2)
 
 
 def box_instance(kind, box, entity=0):
