@@ -1502,21 +1502,22 @@ def coord_channels(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([x, torch.stack([xs, ys])[None].expand(B, 2, H, W)], 1)
 
 
-def class_fractions(classes: torch.Tensor, n: int, size: tuple[int, int]) -> torch.Tensor:
-    """Per-pixel class ids (B, H, W) -> (B, n, h, w): the share of each cell's pixels of each class
-    (cell (r, c) holds the pixels with row * h // H == r and column * w // W == c); ids outside
+def class_fractions(classes: torch.Tensor, n: int, size: tuple[int, int], samples: int = 4) -> torch.Tensor:
+    """Per-pixel class ids (B, H, W) -> (B, n, h, w): the share of each class among samples x samples
+    pixels of each cell, evenly spaced (for 300 -> 40 cells: the map read at the encoder's 160 x 160
+    grid, 16 pixels a cell; counting all 90 000 pixels costs more than LingUNet itself). Ids outside
     0..n-1 count as no class. One bincount for the whole batch."""
     B, H, W = classes.shape
     h, w = size
-    rows = torch.arange(H, device=classes.device) * h // H                   # (H,)
-    cols = torch.arange(W, device=classes.device) * w // W                   # (W,)
-    cell = (rows[:, None] * w + cols[None, :]).expand(B, H, W)                # (B, H, W)
-    batch = torch.arange(B, device=classes.device)[:, None, None] * (h * w)
-    known = (classes >= 0) & (classes < n)
-    index = ((batch + cell) * n + classes.clamp(0, n - 1))[known]
-    counts = torch.bincount(index, minlength=B * h * w * n).view(B, h, w, n).float()
-    pixels = torch.bincount(cell[0].flatten(), minlength=h * w).view(1, h, w, 1).float()
-    return (counts / pixels).permute(0, 3, 1, 2)                             # (B, n, h, w)
+    m = samples
+    rows = ((torch.arange(h * m) + 0.5) * H / (h * m)).long()               # (h * m,) pixel rows read
+    cols = ((torch.arange(w * m) + 0.5) * W / (w * m)).long()               # (w * m,)
+    picked = classes[:, rows][:, :, cols]                                    # (B, h * m, w * m)
+    cell = (torch.arange(h * m)[:, None] // m) * w + torch.arange(w * m)[None, :] // m   # (h * m, w * m)
+    index = (torch.arange(B)[:, None, None] * (h * w) + cell) * n + picked.clamp(0, n - 1)
+    known = (picked >= 0) & (picked < n)
+    counts = torch.bincount(index[known], minlength=B * h * w * n).view(B, h, w, n)
+    return (counts.float() / (m * m)).permute(0, 3, 1, 2)                    # (B, n, h, w)
 
 
 def apply_slot_kernels(kernel: torch.Tensor, features: torch.Tensor) -> torch.Tensor:

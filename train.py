@@ -519,7 +519,7 @@ class GroundingSet(NamedTuple):
     masks: list               # (n_candidates, h_1, w_1) float16 per expression: area-pooled candidate masks
     target: torch.Tensor      # (N,) index of the target among its candidates
     examples: list            # the GroundingExamples (frames dropped for the training set)
-    classes: list | None = None   # (H, W) uint8 per frame: the segmentation U-Net's class ids, or None
+    classes: torch.Tensor | None = None   # (N_frames, n_classes, h_1, w_1) float16: the U-Net's class shares, or None
 
 
 def grounding_set(split: str, n: int, seed: int, backbone, encoder_size: int, keep_frames: bool = False,
@@ -531,7 +531,7 @@ def grounding_set(split: str, n: int, seed: int, backbone, encoder_size: int, ke
     import numpy as np
     import torch.nn.functional as F
     from house import grounding_data
-    from models import backbone_features
+    from models import backbone_features, class_fractions
     feats, frame_of, texts, masks, target, kept, last = [[], [], [], []], [], [], [], [], [], None
     classes = [] if segmenter is not None else None
     t0 = time.perf_counter()
@@ -541,8 +541,9 @@ def grounding_set(split: str, n: int, seed: int, backbone, encoder_size: int, ke
             x = torch.from_numpy(ex.rgb).permute(2, 0, 1)[None]
             with torch.no_grad():
                 f = backbone_features(backbone, x, encoder_size)
-                if classes is not None:
-                    classes.append(segmenter.classify(x)[0].to(torch.uint8))      # (H, W)
+                if classes is not None:          # the U-Net's class shares per stride-4 cell, as at run time
+                    ids = segmenter.classify(x)                                    # (1, H, W)
+                    classes.append(class_fractions(ids, len(segmenter.cfg.classes), f[1].shape[-2:]).half())
             for level, m in zip(feats, f[1:5]):
                 level.append(m.half())
             if bank is not None:
@@ -558,7 +559,7 @@ def grounding_set(split: str, n: int, seed: int, backbone, encoder_size: int, ke
             print(f"  {split}: {i + 1}/{n} expressions, {len(feats[0])} frames "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
     return GroundingSet([torch.cat(level) for level in feats], torch.tensor(frame_of), texts, masks,
-                        torch.tensor(target), kept, classes)
+                        torch.tensor(target), kept, torch.cat(classes) if classes is not None else None)
 
 
 def collect_crops(bank: dict, ex, per_type: int, min_pixels: int = 400, side: int = 96) -> None:
@@ -597,7 +598,7 @@ def grounding_losses(model, data: GroundingSet, idx: list[int], flip: list[bool]
     """Pixel cross-entropy (the target's mask as a distribution), the instance-choice cross-entropy
     (log of each candidate's probability mass, the target's against the others') and the right choices.
     `flip` mirrors an expression's frame left-right (its backbone maps and masks, and 'left' <-> 'right')."""
-    from models import class_fractions, encode_grounding_text
+    from models import encode_grounding_text
     flip = flip or [False] * len(idx)
     frames = data.frame[idx]
     feats = [level[frames].float() for level in data.features]
@@ -605,8 +606,7 @@ def grounding_losses(model, data: GroundingSet, idx: list[int], flip: list[bool]
     feats = [torch.where(mirror[:, None, None, None], f.flip(-1), f) for f in feats]
     shares = None
     if model.cfg.classes:                    # the U-Net's class shares per stride-4 cell, mirrored alike
-        ids = torch.stack([data.classes[int(k)] for k in frames]).long()               # (B, H, W)
-        shares = class_fractions(ids, len(model.cfg.classes), feats[0].shape[-2:])      # (B, n, h, w)
+        shares = data.classes[frames].float()                                          # (B, n, h, w)
         shares = torch.where(mirror[:, None, None, None], shares.flip(-1), shares)
     texts = [([MIRRORED.get(w, w) for w in data.texts[i][0]] if f else data.texts[i][0], data.texts[i][1])
              for i, f in zip(idx, flip)]

@@ -54,10 +54,13 @@ def test_class_fractions_are_the_area_pooled_one_hot_map():
     torch.manual_seed(0)
     ids = torch.randint(0, 5, (2, 8, 12))
     one_hot = F.one_hot(ids, 5).permute(0, 3, 1, 2).float()                   # (2, 5, 8, 12)
-    shares = models.class_fractions(ids, 5, (4, 3))
-    assert torch.allclose(shares, F.adaptive_avg_pool2d(one_hot, (4, 3)), atol=1e-6)
+    shares = models.class_fractions(ids, 5, (4, 3), samples=2)               # every row, the odd columns
+    assert torch.allclose(shares, F.adaptive_avg_pool2d(one_hot[..., 1::2], (4, 3)), atol=1e-6)
+    every = models.class_fractions(ids, 5, (4, 3), samples=4)                # every pixel: rows read twice
+    assert torch.allclose(every, F.adaptive_avg_pool2d(one_hot, (4, 3)), atol=1e-6)
+    assert torch.allclose(shares.sum(1), torch.ones(2, 4, 3))
     ids[0, :2, :4] = 7                                                       # an unknown class: no share
-    assert torch.allclose(models.class_fractions(ids, 5, (4, 3))[0, :, 0, 0].sum(), torch.tensor(0.0))
+    assert float(models.class_fractions(ids, 5, (4, 3), samples=4)[0, :, 0, 0].sum()) == 0
 
 
 def test_lingunet_reads_the_segmentation_classes(tmp_path):
