@@ -1393,7 +1393,10 @@ class names many times)."""
 # in for the paper's ResNet blocks) are each reduced by a 1x1 convolution, then convolved with
 # 1x1 "slot kernels" K1..K4 made from the slot-labelled words of the sentence (G_i = K_i * F_i,
 # one einsum for the whole batch); a decoder H4..H1 upsamples and joins them into one logit per
-# pixel; a softmax over the pixels says where the object the sentence means is.
+# pixel; a softmax over the pixels says where the object the sentence means is. Ours: with
+# LingUNetConfig.classes, each level's reduced maps also carry an embedding of the segmentation
+# U-Net's class shares (the agent's own segmentation of the frame), so a kernel made from
+# "coffee machine" can find that class; the frozen ImageNet maps at 160 px tell it poorly.
 # ---------------------------------------------------------------------------------------
 
 GROUNDING_SLOTS = ["target_obj", "target_attri", "target_rel", "refinement_obj", "refinement_rel",
@@ -1437,6 +1440,10 @@ class LingUNetConfig:
     this segmentation on every frame anyway."""
     class_dim: int = 32
     """Width of the class embedding appended to each level's reduced maps (when `classes` is set)."""
+    directions: bool = False
+    """Give each decoder step, beside G_i, what of G_i lies strictly to the right, to the left, below and
+    above each cell (`directional_maxima`; ours): 'left of the coffee machine' then reads at the mug's
+    pixels, however far the machine is, which 3x3 steps at 5x5 cells place only roughly."""
 
 
 def decoder_step(c_in: int, c_out: int, full: bool) -> nn.Sequential:
@@ -1520,6 +1527,21 @@ def class_fractions(classes: torch.Tensor, n: int, size: tuple[int, int], sample
     return (counts.float() / (m * m)).permute(0, 3, 1, 2)                    # (B, n, h, w)
 
 
+def directional_maxima(g: torch.Tensor) -> torch.Tensor:
+    """(B, K, h, w) -> (B, 4K, h, w): per cell, the largest positive response of each channel in the
+    columns strictly to its right, strictly to its left (any row), and in its own column strictly
+    below and above it (0 where there is none)."""
+    r = F.relu(g)
+    col = r.amax(2, keepdim=True)                                            # (B, K, 1, w)
+    zero_col, zero_row = torch.zeros_like(col[..., :1]), torch.zeros_like(r[:, :, :1])
+    right = torch.cat([col.flip(-1).cummax(-1).values.flip(-1)[..., 1:], zero_col], -1)
+    left = torch.cat([zero_col, col.cummax(-1).values[..., :-1]], -1)
+    below = torch.cat([r.flip(-2).cummax(-2).values.flip(-2)[:, :, 1:], zero_row], -2)
+    above = torch.cat([zero_row, r.cummax(-2).values[:, :, :-1]], -2)
+    h = g.shape[-2]
+    return torch.cat([right.expand(-1, -1, h, -1), left.expand(-1, -1, h, -1), below, above], 1)
+
+
 def apply_slot_kernels(kernel: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
     """G = K * F for every sample at once: kernel (B, K, R) a 1x1 convolution per sample, features
     (B, R, h, w) -> (B, K, h, w); one einsum, no loop over the batch (as HLSM's lingunet_5)."""
@@ -1548,7 +1570,8 @@ class LingUNet(nn.Module):
                                      for _ in cfg.feature_channels)                          # K1..K4
         c = 2 if cfg.coords else 0
         n = len(cfg.feature_channels)
-        self.decoder = nn.ModuleList(decoder_step(K + (0 if i == n - 1 else D) + c, D, full=i >= cfg.full_conv_from)
+        g = 5 * K if cfg.directions else K
+        self.decoder = nn.ModuleList(decoder_step(g + (0 if i == n - 1 else D) + c, D, full=i >= cfg.full_conv_from)
                                      for i in range(n))                                      # H1..H4
         self.head = nn.Conv2d(D, 1, 1)
 
@@ -1582,7 +1605,8 @@ class LingUNet(nn.Module):
                 f = torch.cat([f, F.adaptive_avg_pool2d(code, f.shape[-2:])], 1)   # (B, R + E, h_i, w_i)
             kernel = make_kernel(t).view(B, K, f.shape[1])                   # (B, K, R + E): a 1x1 kernel per sample
             kernel = F.normalize(kernel, dim=-1)
-            G.append(apply_slot_kernels(kernel, f))                          # (B, K, h_i, w_i), G_i
+            g = apply_slot_kernels(kernel, f)                                # (B, K, h_i, w_i), G_i
+            G.append(torch.cat([g, directional_maxima(g)], 1) if self.cfg.directions else g)
         h = None
         for i in reversed(range(len(G))):                                    # H4 (stride 32) .. H1 (stride 4)
             x = G[i] if h is None else torch.cat(

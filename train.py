@@ -1084,6 +1084,8 @@ def main() -> int:
                          "(default: %(default)s)")
     lu.add_argument("--no-classes", action="store_true",
                     help="read the backbone maps alone (LingUNet as the paper draws it)")
+    lu.add_argument("--no-directions", action="store_true",
+                    help="no directional maxima of the G maps for the decoder (LingUNet as the paper draws it)")
     lu.add_argument("--class-dim", type=int, default=LingUNetConfig.class_dim,
                     help="width of the class embedding (default: %(default)s)")
     lu.add_argument("--init", type=Path, metavar="CKPT",
@@ -1153,7 +1155,8 @@ def main() -> int:
                 print(f"train.py lingunet: {flag} must be at least 1, not {value}", file=sys.stderr)
                 return 2
         try:
-            train_lingunet(args.out, LingUNetConfig(coords=not args.no_coords, class_dim=args.class_dim),
+            train_lingunet(args.out, LingUNetConfig(coords=not args.no_coords, class_dim=args.class_dim,
+                                                    directions=not args.no_directions),
                            LingUNetTrainConfig(examples=args.examples, dev_examples=args.dev_examples,
                                                steps=args.steps, minutes=args.minutes, batch_size=args.batch_size,
                                                lr=args.lr, choice_weight=args.choice_weight,

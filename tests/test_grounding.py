@@ -63,8 +63,23 @@ def test_class_fractions_are_the_area_pooled_one_hot_map():
     assert float(models.class_fractions(ids, 5, (4, 3), samples=4)[0, :, 0, 0].sum()) == 0
 
 
+def test_directional_maxima_equal_a_loop_over_cells():
+    torch.manual_seed(0)
+    g = torch.randn(2, 3, 5, 6)
+    d = models.directional_maxima(g).view(2, 4, 3, 5, 6)
+    r = g.clamp(min=0)
+    zero = torch.zeros(2, 3)
+    for y in range(5):
+        for x in range(6):
+            assert torch.allclose(d[:, 0, :, y, x], r[..., x + 1:].amax((2, 3)) if x < 5 else zero)
+            assert torch.allclose(d[:, 1, :, y, x], r[..., :x].amax((2, 3)) if x > 0 else zero)
+            assert torch.allclose(d[:, 2, :, y, x], r[:, :, y + 1:, x].amax(2) if y < 4 else zero)
+            assert torch.allclose(d[:, 3, :, y, x], r[:, :, :y, x].amax(2) if y > 0 else zero)
+
+
 def test_lingunet_reads_the_segmentation_classes(tmp_path):
-    cfg = models.LingUNetConfig(vocab=("[UNK]", "mug", "left", "bowl"), classes=("Mug", "Bowl", "Floor"))
+    cfg = models.LingUNetConfig(vocab=("[UNK]", "mug", "left", "bowl"), classes=("Mug", "Bowl", "Floor"),
+                                directions=True)
     model = models.LingUNet(cfg).eval()
     ids, mask = models.encode_grounding_text([("the mug left of the bowl".split(),
                                                "O target_obj refinement_rel O O refinement_obj".split())], cfg)
