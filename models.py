@@ -1420,8 +1420,7 @@ class LingUNetConfig:
     """The frame is resized to this for the backbone: SegmentationUNetConfig.encoder_size, so the
     backbone pass is the segmentation's."""
     reduce_channels: int = 32
-    """Channels of each backbone map after its 1x1 reduction, the input of a slot kernel (0: the
-    kernels read the class embedding alone, when `classes` is set)."""
+    """Channels of each backbone map after its 1x1 reduction, the input of a slot kernel."""
     kernel_channels: int = 16
     """Output channels of each slot kernel K_i (a 1x1 convolution reduce_channels -> kernel_channels)."""
     text_hidden: int = 64
@@ -1560,10 +1559,8 @@ class LingUNet(nn.Module):
         self.word_embedding = nn.Embedding(len(cfg.vocab), d)
         self.place_embedding = nn.Parameter(torch.zeros(len(cfg.slots) * cfg.phrases, d))
         text = len(cfg.slots) * cfg.phrases * d
-        if R == 0 and not cfg.classes:
-            raise ValueError("LingUNetConfig: reduce_channels 0 needs classes (the kernels would read nothing)")
         self.reduce = nn.ModuleList(nn.Sequential(nn.Conv2d(c, R, 1), nn.BatchNorm2d(R), nn.ReLU(inplace=True))
-                                    for c in cfg.feature_channels) if R else None
+                                    for c in cfg.feature_channels)
         E = cfg.class_dim if cfg.classes else 0
         self.class_embedding = nn.Conv2d(len(cfg.classes), E, 1, bias=False) if cfg.classes else None
         if self.class_embedding is not None:
@@ -1602,11 +1599,10 @@ class LingUNet(nn.Module):
                 raise ValueError("LingUNet: this model reads the segmentation's classes; pass classes=")
             code = self.class_embedding(classes)                             # (B, E, h_1, w_1)
         G = []
-        for i, (f, make_kernel) in enumerate(zip(features, self.kernels)):
-            parts = [self.reduce[i](f)] if self.reduce is not None else []   # (B, R, h_i, w_i)
+        for f, reduce, make_kernel in zip(features, self.reduce, self.kernels):
+            f = reduce(f)                                                    # (B, R, h_i, w_i)
             if self.class_embedding is not None:                             # the class codes, area-pooled
-                parts.append(F.adaptive_avg_pool2d(code, f.shape[-2:]))      # (B, E, h_i, w_i)
-            f = torch.cat(parts, 1)                                          # (B, R + E, h_i, w_i)
+                f = torch.cat([f, F.adaptive_avg_pool2d(code, f.shape[-2:])], 1)   # (B, R + E, h_i, w_i)
             kernel = make_kernel(t).view(B, K, f.shape[1])                   # (B, K, R + E): a 1x1 kernel per sample
             kernel = F.normalize(kernel, dim=-1)
             g = apply_slot_kernels(kernel, f)                                # (B, K, h_i, w_i), G_i

@@ -1086,9 +1086,6 @@ def main() -> int:
                     help="read the backbone maps alone (LingUNet as the paper draws it)")
     lu.add_argument("--no-directions", action="store_true",
                     help="no directional maxima of the G maps for the decoder (LingUNet as the paper draws it)")
-    lu.add_argument("--reduce-channels", type=int, default=LingUNetConfig.reduce_channels,
-                    help="channels of each reduced backbone map; 0: the kernels read the class embedding alone "
-                         "(default: %(default)s)")
     lu.add_argument("--class-dim", type=int, default=LingUNetConfig.class_dim,
                     help="width of the class embedding (default: %(default)s)")
     lu.add_argument("--init", type=Path, metavar="CKPT",
@@ -1157,12 +1154,8 @@ def main() -> int:
             if value < 1:
                 print(f"train.py lingunet: {flag} must be at least 1, not {value}", file=sys.stderr)
                 return 2
-        if args.reduce_channels < 0 or (args.reduce_channels == 0 and args.no_classes):
-            print(f"train.py lingunet: --reduce-channels {args.reduce_channels} must be positive, or 0 with the "
-                  f"segmentation's classes (no --no-classes)", file=sys.stderr)
-            return 2
         try:
-            train_lingunet(args.out, LingUNetConfig(coords=not args.no_coords, class_dim=args.class_dim, reduce_channels=args.reduce_channels,
+            train_lingunet(args.out, LingUNetConfig(coords=not args.no_coords, class_dim=args.class_dim,
                                                     directions=not args.no_directions),
                            LingUNetTrainConfig(examples=args.examples, dev_examples=args.dev_examples,
                                                steps=args.steps, minutes=args.minutes, batch_size=args.batch_size,
