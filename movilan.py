@@ -648,6 +648,19 @@ def load_grounding(path, backbone=None, segmenter=DEFAULT_SEGMENTER):
     return GroundingModel(backbone, lingunet, segmenter)
 
 
+def instance_classes(instances, instance_types, class_names):
+    """(H, W) class ids (index into class_names, -1: none) painted from an instance segmentation, e.g.
+    the agent's `segment` output: the `classes` argument of `ground` without a second U-Net pass."""
+    index = {name: k for k, name in enumerate(class_names)}
+    instances = np.asarray(instances)
+    lookup = np.full(int(instances.max()) + 1, -1, dtype=np.int64)
+    for i, t in instance_types.items():
+        if 0 <= i < len(lookup):
+            lookup[i] = index.get(t, -1)
+    lookup[0] = -1
+    return lookup[instances]
+
+
 @torch.no_grad()
 def grounding_map(model, rgb, words, features=None, classes=None):
     """(H, W) probability over the frame's pixels of being the object the labelled words mean.

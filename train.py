@@ -499,15 +499,15 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
 @dataclass
 class LingUNetTrainConfig:
     examples: int = 8000      # expressions generated in rooms('training') (about 2.2 per frame)
-    dev_examples: int = 400   # expressions of rooms('dev') scored every eval_every steps
-    steps: int = 100000       # optimiser steps at most
-    minutes: float = 10.0     # ... or stop when this much training time has passed (data: ~2.5 min on an idle core)
+    dev_examples: int = 800   # expressions of rooms('dev') scored every eval_every steps (463 with 2+ candidates)
+    steps: int = 2500         # optimiser steps at most (the shipped run; about 14 min on an idle core)
+    minutes: float = 9.0      # ... or stop when this much training time has passed (data: ~5.5 min on an idle core)
     batch_size: int = 32
     lr: float = 3e-3          # AdamW, decayed linearly to 0 over steps or minutes, whichever ends first
     weight_decay: float = 1e-4
     choice_weight: float = 3.0  # weight of the instance-choice term beside the pixel cross-entropy (ours; 1 gave 66.8% on dev, 3 68.1%)
     flip_p: float = 0.5       # share of expressions mirrored left-right (maps, masks, 'left' <-> 'right')
-    eval_every: int = 200     # steps between dev scores (the best is kept)
+    eval_every: int = 250     # steps between dev scores (the best is kept)
     bank_per_type: int = 6    # crops per object type written to the default image bank
     seed: int = 0
 

@@ -106,6 +106,9 @@ def test_lingunet_reads_the_segmentation_classes(tmp_path):
     words = list(zip("the mug left of the bowl".split(), "O target_obj refinement_rel O O refinement_obj".split()))
     chosen = movilan.ground(g, rgb, words, instances, {1: "Mug", 2: "Mug"}, ["Mug"], classes=classes[0].numpy())
     assert chosen in (1, 2)
+    painted = movilan.instance_classes(instances, {1: "Mug", 2: "Bowl"}, cfg.classes)
+    assert painted[0, 0] == 0 and painted[0, 79] == 1
+    assert (movilan.instance_classes(instances, {1: "Sofa"}, cfg.classes) == -1).all()
 
 
 def box_instance(kind, box, entity=0):
