@@ -1393,7 +1393,10 @@ class names many times)."""
 # in for the paper's ResNet blocks) are each reduced by a 1x1 convolution, then convolved with
 # 1x1 "slot kernels" K1..K4 made from the slot-labelled words of the sentence (G_i = K_i * F_i,
 # one einsum for the whole batch); a decoder H4..H1 upsamples and joins them into one logit per
-# pixel; a softmax over the pixels says where the object the sentence means is.
+# pixel; a softmax over the pixels says where the object the sentence means is. Ours: with
+# LingUNetConfig.classes, each level's reduced maps also carry an embedding of the segmentation
+# U-Net's class shares (the agent's own segmentation of the frame), so a kernel made from
+# "coffee machine" can find that class; the frozen ImageNet maps at 160 px tell it poorly.
 # ---------------------------------------------------------------------------------------
 
 GROUNDING_SLOTS = ["target_obj", "target_attri", "target_rel", "refinement_obj", "refinement_rel",
@@ -1429,6 +1432,18 @@ class LingUNetConfig:
     full_conv_from: int = 2
     """Decoder steps at this level and coarser (0: stride 4 ... 3: stride 32) use two full 3x3
     convolutions; the finer ones a 1x1 and a depthwise 3x3 (ours: the cost is at the fine levels)."""
+    classes: tuple = ()
+    """Class names of the segmentation U-Net whose per-pixel classes LingUNet reads beside the backbone
+    maps, index = class id (ours; () reads none): the share of each class in every cell, embedded by a
+    learnt 1x1 map, joins each level's reduced maps, so a slot kernel made from "coffee machine" can
+    pick out the landmark's class, which the frozen ImageNet maps at 160 px tell poorly. The agent runs
+    this segmentation on every frame anyway."""
+    class_dim: int = 32
+    """Width of the class embedding appended to each level's reduced maps (when `classes` is set)."""
+    directions: bool = False
+    """Give each decoder step, beside G_i, what of G_i lies strictly to the right, to the left, below and
+    above each cell (`directional_maxima`; ours): 'left of the coffee machine' then reads at the mug's
+    pixels, however far the machine is, which 3x3 steps at 5x5 cells place only roughly."""
 
 
 def decoder_step(c_in: int, c_out: int, full: bool) -> nn.Sequential:
@@ -1494,6 +1509,39 @@ def coord_channels(x: torch.Tensor) -> torch.Tensor:
     return torch.cat([x, torch.stack([xs, ys])[None].expand(B, 2, H, W)], 1)
 
 
+def class_fractions(classes: torch.Tensor, n: int, size: tuple[int, int], samples: int = 4) -> torch.Tensor:
+    """Per-pixel class ids (B, H, W) -> (B, n, h, w): the share of each class among samples x samples
+    pixels of each cell, evenly spaced (for 300 -> 40 cells: the map read at the encoder's 160 x 160
+    grid, 16 pixels a cell; counting all 90 000 pixels costs more than LingUNet itself). Ids outside
+    0..n-1 count as no class. One bincount for the whole batch."""
+    B, H, W = classes.shape
+    h, w = size
+    m = samples
+    rows = ((torch.arange(h * m) + 0.5) * H / (h * m)).long()               # (h * m,) pixel rows read
+    cols = ((torch.arange(w * m) + 0.5) * W / (w * m)).long()               # (w * m,)
+    picked = classes[:, rows][:, :, cols]                                    # (B, h * m, w * m)
+    cell = (torch.arange(h * m)[:, None] // m) * w + torch.arange(w * m)[None, :] // m   # (h * m, w * m)
+    index = (torch.arange(B)[:, None, None] * (h * w) + cell) * n + picked.clamp(0, n - 1)
+    known = (picked >= 0) & (picked < n)
+    counts = torch.bincount(index[known], minlength=B * h * w * n).view(B, h, w, n)
+    return (counts.float() / (m * m)).permute(0, 3, 1, 2)                    # (B, n, h, w)
+
+
+def directional_maxima(g: torch.Tensor) -> torch.Tensor:
+    """(B, K, h, w) -> (B, 4K, h, w): per cell, the largest positive response of each channel in the
+    columns strictly to its right, strictly to its left (any row), and in its own column strictly
+    below and above it (0 where there is none)."""
+    r = F.relu(g)
+    col = r.amax(2, keepdim=True)                                            # (B, K, 1, w)
+    zero_col, zero_row = torch.zeros_like(col[..., :1]), torch.zeros_like(r[:, :, :1])
+    right = torch.cat([col.flip(-1).cummax(-1).values.flip(-1)[..., 1:], zero_col], -1)
+    left = torch.cat([zero_col, col.cummax(-1).values[..., :-1]], -1)
+    below = torch.cat([r.flip(-2).cummax(-2).values.flip(-2)[:, :, 1:], zero_row], -2)
+    above = torch.cat([zero_row, r.cummax(-2).values[:, :, :-1]], -2)
+    h = g.shape[-2]
+    return torch.cat([right.expand(-1, -1, h, -1), left.expand(-1, -1, h, -1), below, above], 1)
+
+
 def apply_slot_kernels(kernel: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
     """G = K * F for every sample at once: kernel (B, K, R) a 1x1 convolution per sample, features
     (B, R, h, w) -> (B, K, h, w); one einsum, no loop over the batch (as HLSM's lingunet_5)."""
@@ -1513,11 +1561,17 @@ class LingUNet(nn.Module):
         text = len(cfg.slots) * cfg.phrases * d
         self.reduce = nn.ModuleList(nn.Sequential(nn.Conv2d(c, R, 1), nn.BatchNorm2d(R), nn.ReLU(inplace=True))
                                     for c in cfg.feature_channels)
+        E = cfg.class_dim if cfg.classes else 0
+        self.class_embedding = nn.Conv2d(len(cfg.classes), E, 1, bias=False) if cfg.classes else None
+        if self.class_embedding is not None:
+            nn.init.normal_(self.class_embedding.weight)     # a pixel of one class gets an O(1) code
         self.text_layer = nn.Sequential(nn.Linear(text, cfg.text_hidden), nn.ReLU(inplace=True))
-        self.kernels = nn.ModuleList(nn.Linear(cfg.text_hidden, K * R) for _ in cfg.feature_channels)  # K1..K4
+        self.kernels = nn.ModuleList(nn.Linear(cfg.text_hidden, K * (R + E))
+                                     for _ in cfg.feature_channels)                          # K1..K4
         c = 2 if cfg.coords else 0
         n = len(cfg.feature_channels)
-        self.decoder = nn.ModuleList(decoder_step(K + (0 if i == n - 1 else D) + c, D, full=i >= cfg.full_conv_from)
+        g = 5 * K if cfg.directions else K
+        self.decoder = nn.ModuleList(decoder_step(g + (0 if i == n - 1 else D) + c, D, full=i >= cfg.full_conv_from)
                                      for i in range(n))                                      # H1..H4
         self.head = nn.Conv2d(D, 1, 1)
 
@@ -1533,17 +1587,26 @@ class LingUNet(nn.Module):
         return self.text_layer(phrase.flatten(1))                            # (B, text_hidden)
 
     def forward(self, features: list[torch.Tensor], word_ids: torch.Tensor,
-                word_mask: torch.Tensor) -> torch.Tensor:
-        """features: the backbone maps [(B, C_i, h_i, w_i)] at strides 4, 8, 16, 32 -> logits (B, h_1, w_1)."""
+                word_mask: torch.Tensor, classes: torch.Tensor | None = None) -> torch.Tensor:
+        """features: the backbone maps [(B, C_i, h_i, w_i)] at strides 4, 8, 16, 32; classes: the
+        segmentation's class shares (B, n_classes, h_1, w_1) (`class_fractions`), needed when
+        cfg.classes is set -> logits (B, h_1, w_1)."""
         t = self.text(word_ids, word_mask)                                   # (B, T)
         B = t.shape[0]
-        R, K = self.cfg.reduce_channels, self.cfg.kernel_channels
+        K = self.cfg.kernel_channels
+        if self.class_embedding is not None:
+            if classes is None:
+                raise ValueError("LingUNet: this model reads the segmentation's classes; pass classes=")
+            code = self.class_embedding(classes)                             # (B, E, h_1, w_1)
         G = []
         for f, reduce, make_kernel in zip(features, self.reduce, self.kernels):
             f = reduce(f)                                                    # (B, R, h_i, w_i)
-            kernel = make_kernel(t).view(B, K, R)                            # (B, K, R): a 1x1 kernel per sample
+            if self.class_embedding is not None:                             # the class codes, area-pooled
+                f = torch.cat([f, F.adaptive_avg_pool2d(code, f.shape[-2:])], 1)   # (B, R + E, h_i, w_i)
+            kernel = make_kernel(t).view(B, K, f.shape[1])                   # (B, K, R + E): a 1x1 kernel per sample
             kernel = F.normalize(kernel, dim=-1)
-            G.append(apply_slot_kernels(kernel, f))                          # (B, K, h_i, w_i), G_i
+            g = apply_slot_kernels(kernel, f)                                # (B, K, h_i, w_i), G_i
+            G.append(torch.cat([g, directional_maxima(g)], 1) if self.cfg.directions else g)
         h = None
         for i in reversed(range(len(G))):                                    # H4 (stride 32) .. H1 (stride 4)
             x = G[i] if h is None else torch.cat(
