@@ -658,7 +658,7 @@ def load_agent(row, parse="language", lang_ckpt=None, graph=None):
     if not gt_seg:
         segmenter = movilan.load_segmenter(CHECKPOINTS / "seg.pt")
     grounding = None
-    if (CHECKPOINTS / "lingunet.pt").exists():
+    if (CHECKPOINTS / "lingunet.pt").exists() and (CHECKPOINTS / "seg.pt").exists():
         grounding = movilan.load_grounding(CHECKPOINTS / "lingunet.pt")
     else:
         notes.append("no checkpoints/lingunet.pt (python train.py lingunet): several same-type instances "

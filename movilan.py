@@ -1470,8 +1470,10 @@ class MoViLan:
         labelled = [(w, s) for s in models.GROUNDING_SLOTS for w in words.get(s, [])]
         ids = {f[1] for f in fits}
         instances = np.asarray(view["instances"])
+        seg = self.grounding.segmenter
+        classes = None if seg is None else instance_classes(instances, view["instance_types"], seg.cfg.classes)
         chosen = ground(self.grounding, np.asarray(view["rgb"]), labelled, np.where(np.isin(instances, list(ids)),
-                        instances, 0), {k: kind for k in ids}, [kind])
+                        instances, 0), {k: kind for k in ids}, [kind], classes=classes)
         mem.log.append((mem.steps, mem.index, f"grounding: {len(fits)} {kind}s in reach, the words pick {chosen}"))
         return next((f for f in fits if f[1] == chosen), None)
 

@@ -166,3 +166,30 @@ def test_a_pickup_looks_for_the_likely_types_first():
     assert agent._likely(memory, ("TissueBox", "ToiletPaper")) == ("TissueBox",)
     memory.wide = True   # the search for a tissue box failed
     assert agent._likely(memory, ("TissueBox", "ToiletPaper")) == ("TissueBox", "ToiletPaper")
+
+
+def test_grounding_picks_one_of_several_same_type_instances_in_reach():
+    import planner
+    from house import grounding_data
+    ckpt = E.CHECKPOINTS / "lingunet.pt"
+    if not ckpt.exists():
+        pytest.skip("no checkpoints/lingunet.pt")
+    model = movilan.load_grounding(ckpt)
+    ex = next(e for e in grounding_data.examples("unseen", 200, 0) if len(e.candidates) > 1)
+    kind = ex.instance_types[ex.target]
+    words = {}
+    for w, s in zip(ex.words, ex.slots):
+        words.setdefault(s, []).append(w)
+    agent = movilan.MoViLan(grounding=model)
+    memory = agent._next_behaviour(agent.start(behaviours=[planner.Behaviour("PickupObject", "manip_2", ((kind,),),
+                                                                              words=words)]))
+    view = {"rgb": ex.rgb, "instances": ex.instances, "instance_types": ex.instance_types}
+    fits = [(100, c, 0.0, 0.0, 0.0) for c in ex.candidates]
+    chosen = agent._grounded(memory, view, kind, fits)
+    seg = model.segmenter
+    classes = None if seg is None else movilan.instance_classes(ex.instances, ex.instance_types, seg.cfg.classes)
+    alone = movilan.ground(model, ex.rgb, [(w, s) for s in movilan.models.GROUNDING_SLOTS for w in words.get(s, [])],
+                           ex.instances, {c: kind for c in ex.candidates}, [kind], classes=classes)
+    assert chosen is not None and chosen[1] == alone and "grounding" in memory.log[-1][2]
+    memory.behaviours = [planner.Behaviour("PickupObject", "manip_1", ((kind,),), words={"target_obj": ["x"]})]
+    assert agent._grounded(memory, view, kind, fits) is None   # no relation words: size decides
