@@ -1254,10 +1254,10 @@ class MoViLan:
         lower-ranked type in view ("toilet paper" for "the box of tissues") is no reason to stop looking."""
         b = mem.behaviours[mem.index]
         close = getattr(b, "close", ())
-        if mem.wide or not close or not b.objects or tuple(b.objects[0]) != tuple(types) or \
-                mem.steps - mem.behaviour_start >= self.cfg.narrow_steps:
+        arg = next((i for i, ranked in enumerate(b.objects) if tuple(ranked) == tuple(types)), None)
+        if mem.wide or arg is None or arg >= len(close) or mem.steps - mem.behaviour_start >= self.cfg.narrow_steps:
             return types
-        return tuple(types[:close[0]])
+        return tuple(types[:close[arg]])
 
     @staticmethod
     def _ruled_out(mem, kind, x, z, y, radius=0.3):
@@ -1333,6 +1333,8 @@ class MoViLan:
         name = "PutObject" if kind == "put" else op[1]
         if kind == "put" and not mem.held:
             return None, self._give_up(mem, "nothing held to put")
+        if kind == "put":   # a receptacle of the ranked ones: the likely ones first, as a pickup's object
+            types = self._likely(mem, types)
         at = op[4] if len(op) > 4 else None
         hit = self._in_reach(stats, types, mem, name, at, view)
         if hit is None:
@@ -1628,6 +1630,10 @@ class MoViLan:
                 mem.path, mem.path_tier = path[1:], 0
                 mem.log.append((mem.steps, mem.index, f"searching for {types}: exploring {goal[0]}"))
                 return path[0], mem
+        if not mem.wide and op[0] == "put" and self._likely(mem, op[1]) != tuple(op[1]):
+            mem.wide = True   # no likely receptacle in the room: the lower-ranked ones before opening doors
+            mem.log.append((mem.steps, mem.index, f"no {types} found: trying {op[1]}"))
+            return None, mem
         if containers and op[0] != "goto":
             return self._open_to_search(mem, types, containers, here)
         if op[0] == "goto":
