@@ -661,8 +661,8 @@ def load_agent(row, parse="language", lang_ckpt=None, graph=None):
     if (CHECKPOINTS / "lingunet.pt").exists() and (CHECKPOINTS / "seg.pt").exists():
         grounding = movilan.load_grounding(CHECKPOINTS / "lingunet.pt")
     else:
-        notes.append("no checkpoints/lingunet.pt (python train.py lingunet): several same-type instances "
-                     "in reach are told apart by size alone")
+        notes.append("no checkpoints/lingunet.pt (python train.py lingunet) or seg.pt: several same-type "
+                     "instances in reach are told apart by size alone")
     agent = movilan.MoViLan(language=language, gcn=gcn, segmenter=segmenter, graph=knowledge, grounding=grounding)
     return agent, notes, {"gt_seg": gt_seg, "true_map": perfect_map}
 

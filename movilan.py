@@ -1249,9 +1249,10 @@ class MoViLan:
         return mem
 
     def _likely(self, mem, types):
-        """The types of a pickup's argument the agent looks for first: those its name most likely means
-        (Behaviour.close), until the search for them fails (`mem.wide`) or takes cfg.narrow_steps; a
-        lower-ranked type in view ("toilet paper" for "the box of tissues") is no reason to stop looking."""
+        """The ranked types of a behaviour's argument (a pickup's object, a put's receptacle) the agent looks
+        for first: those its name most likely means (Behaviour.close), until the search for them fails
+        (`mem.wide`) or takes cfg.narrow_steps; a lower-ranked type in view ("toilet paper" for "the box of
+        tissues", the toilet for "the toilet paper holder") is no reason to stop looking."""
         b = mem.behaviours[mem.index]
         close = getattr(b, "close", ())
         arg = next((i for i, ranked in enumerate(b.objects) if tuple(ranked) == tuple(types)), None)
@@ -1260,9 +1261,20 @@ class MoViLan:
         return tuple(types[:close[arg]])
 
     @staticmethod
-    def _ruled_out(mem, kind, x, z, y, radius=0.3):
-        """Whether THOR has refused an action on a `kind` the segmentation saw within `radius` metres of here."""
-        return any(w[0] == kind and math.dist(w[1:], (x, z, y)) < radius for w in mem.ruled_out)
+    def _set_aside(mem, there, kind, x, z, y, radius=0.3):
+        """Whether a sighting or entry of `kind` at (x, z, y) is not to be acted on: it lies in one of the
+        receptacles `there` (_destination), or THOR has refused an action on a `kind` the segmentation saw
+        within `radius` metres of it (mem.ruled_out)."""
+        return (any(math.hypot(x - dx, z - dz) < DESTINATION_RADIUS for dx, dz in there)
+                or any(w[0] == kind and math.dist(w[1:], (x, z, y)) < radius for w in mem.ruled_out))
+
+    @staticmethod
+    def _widen(mem, likely, ranked):
+        """Let the operation take the lower-ranked of its `ranked` types (its search for the `likely` ones
+        failed); None, mem for the act loop to run it again."""
+        mem.wide = True
+        mem.log.append((mem.steps, mem.index, f"no {likely} found: trying {ranked}"))
+        return None, mem
 
     def _destination(self, mem, name):
         """(x, z) of the remembered receptacles the pickup's object is to be put into by the next put
@@ -1438,8 +1450,7 @@ class MoViLan:
             for kind_seen, near, count, k, x, z, y in stats:
                 if kind_seen != kind or near < need:
                     continue
-                if any(math.hypot(x - dx, z - dz) < DESTINATION_RADIUS for dx, dz in there) or \
-                        self._ruled_out(mem, kind, x, z, y):
+                if self._set_aside(mem, there, kind, x, z, y):
                     continue
                 if at is not None and math.hypot(at[0] - x, at[1] - z) > (at[2] if len(at) > 2 else 0.6):
                     continue
@@ -1501,8 +1512,7 @@ class MoViLan:
         there = self._destination(mem, "PickupObject" if pick else "")
         entries = [o for o in mem.objects if o.kind in types and not (pick and o.placed)
                    and (at is None or math.hypot(o.x - at[0], o.z - at[1]) < (at[2] if len(at) > 2 else 0.6))
-                   and not any(math.hypot(o.x - dx, o.z - dz) < DESTINATION_RADIUS for dx, dz in there)
-                   and not self._ruled_out(mem, o.kind, o.x, o.z, o.y)]
+                   and not self._set_aside(mem, there, o.kind, o.x, o.z, o.y)]
         entries.sort(key=lambda o: types.index(o.kind))
         op = mem.ops[mem.op]
         if op[0] == "put" and any(o.placed for o in entries):   # into the bowl it set down itself
@@ -1631,9 +1641,7 @@ class MoViLan:
                 mem.log.append((mem.steps, mem.index, f"searching for {types}: exploring {goal[0]}"))
                 return path[0], mem
         if not mem.wide and op[0] == "put" and self._likely(mem, op[1]) != tuple(op[1]):
-            mem.wide = True   # no likely receptacle in the room: the lower-ranked ones before opening doors
-            mem.log.append((mem.steps, mem.index, f"no {types} found: trying {op[1]}"))
-            return None, mem
+            return self._widen(mem, types, op[1])   # no likely receptacle in the room: the others before opening doors
         if containers and op[0] != "goto":
             return self._open_to_search(mem, types, containers, here)
         if op[0] == "goto":
@@ -1641,7 +1649,5 @@ class MoViLan:
             return None, self._advance(mem)
         if not mem.wide and op[:2] == ("act", "PickupObject") and (
                 self._likely(mem, op[2]) != tuple(op[2]) or self._destination(mem, "PickupObject")):
-            mem.wide = True   # the likelier types are nowhere: the lower-ranked ones now count
-            mem.log.append((mem.steps, mem.index, f"no {types} found: trying {op[2]}"))
-            return None, mem
+            return self._widen(mem, types, op[2])   # the likelier types are nowhere: the lower-ranked ones now count
         return None, self._give_up(mem, f"no {types} found")

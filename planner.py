@@ -350,13 +350,15 @@ def name_candidates(words, role="object", graph=None, k=6, room=None, cfg=None):
     own = type_words(types)
     mined = (graph or {}).get("names", {}).get(role, {})
     whole = " ".join(ws)
-    if len(ws) > 1 and ws[-1] in THING_PARTS and not any(p in own or p in NAMES or p in mined for p in (
-            whole, whole.replace(" ", ""))):
+
+    def known(phrase):
+        return phrase in own or phrase in NAMES or phrase in mined
+    if len(ws) > 1 and ws[-1] in THING_PARTS and not any(known(p) for p in (whole, whole.replace(" ", ""))):
         ws = ws[:-1]  # "fridge door" -> "fridge"; "shower door" is a type
     if not ws or all(w in THING_PARTS | PART_WORDS | NO_THING for w in ws) and " ".join(ws) not in NAMES:
         return []  # "the door", "the slice", "the right": the context says of what
     if len(ws) == 1:
-        ws = split_compound(ws[0], lambda q: q in own or q in NAMES or q in mined)
+        ws = split_compound(ws[0], known)
     suffixes = [" ".join(ws[i:]) for i in range(len(ws))]  # longest first
     hand = {}
     for phrase in suffixes:
