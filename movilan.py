@@ -3,6 +3,7 @@
 It sees only what `../shared/DESIGN.md` allows: RGB, depth, lastActionSuccess, a failure reason without
 objectIds, its own actions and the instruction text. It never imports `house/`.
 """
+import ctypes
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -536,9 +537,26 @@ def segment(model, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict
     return split_instances(classes, depth, model.cfg.classes, rgb=rgb)
 
 
+def keep_freed_memory() -> bool:
+    """Ask glibc's malloc to keep freed memory for the next frame instead of handing it back to the
+    system (ours, by measurement). The U-Net's per-frame temporaries (up to 11 MB each) otherwise come
+    back as fresh pages on every step: ~900k page faults and ~15 ms of a ~75 ms step on one core in
+    `bench.py agent`. PyTorch's CPU performance notes make the same point for swapping in jemalloc or
+    tcmalloc; this is the same effect without a new dependency. It keeps up to 512 MB of freed memory in
+    the process. Returns whether it took effect (False off glibc, e.g. on macOS or Windows)."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3          # glibc's <malloc.h> parameter numbers
+        return bool(libc.mallopt(m_mmap_threshold, 32 << 20) and libc.mallopt(m_trim_threshold, 512 << 20))
+    except (OSError, AttributeError):
+        return False
+
+
 def load_segmenter(path):
     """The agent's segmentation source from a `train.py seg` checkpoint: a function
-    (rgb, depth) -> (instances, instance_types), the same as the +GTSeg stand-in hands over."""
+    (rgb, depth) -> (instances, instance_types), the same as the +GTSeg stand-in hands over.
+    Loading it also sets `keep_freed_memory`, the allocator setting its per-frame work needs."""
+    keep_freed_memory()
     model = models.load_segmentation_unet(path)
     return lambda rgb, depth: segment(model, rgb, depth)
 

@@ -121,6 +121,32 @@ def test_folded_batchnorm_gives_the_same_logits():
         assert torch.allclose(folded.logits(x), m.logits(x), atol=1e-4)
 
 
+def test_head_argmax_in_chunks_is_the_argmax_of_the_logits():
+    m = tiny_unet(n_classes=7)
+    g = torch.Generator().manual_seed(3)
+    for bn in m.head.modules():                # an unfolded head BatchNorm away from the identity
+        if isinstance(bn, torch.nn.BatchNorm2d):
+            bn.running_mean.normal_(generator=g)
+            bn.running_var.uniform_(0.5, 2.0, generator=g)
+    x = torch.randint(0, 256, (1, 3, 23, 31), generator=g).float()
+    with torch.no_grad():
+        want = m.logits(x)[0].argmax(0).flatten().numpy()              # (12 * 16,)
+        feats = m.head_input(x)[0].flatten(1)                          # (C, 192)
+        for chunk in (5, 64, 1000):                                    # uneven, even, one chunk
+            assert (m.head_argmax(feats, chunk) == want).all()
+        folded = models.fold_batchnorm(m)
+        assert (folded.head_argmax(feats, 5) == want).all()
+
+
+def test_keep_freed_memory_takes_effect_on_glibc():
+    import platform
+    import movilan
+    took = movilan.keep_freed_memory()
+    assert isinstance(took, bool)
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert took
+
+
 def test_aimed_pose_faces_the_object_from_reach():
     import random
     import numpy as np
