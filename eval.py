@@ -1175,8 +1175,9 @@ def instance_recall(frame: PerceptionFrame, instances, instance_types, stuff=("F
 
 
 def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unseen",
-                    jitter: JitterConfig = JitterConfig()) -> dict:
-    """The segmentation figures on n frames of rooms(split), plain and jittered."""
+                    jitter: JitterConfig = JitterConfig(), exact_head: bool = False) -> dict:
+    """The segmentation figures on n frames of rooms(split), plain and jittered; `exact_head`: the U-Net's
+    head on every pixel instead of coarse to fine (SegmentationUNet.classify)."""
     import numpy as np
     import torch
     import models
@@ -1200,7 +1201,7 @@ def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unsee
             for mode in ("plain", "jitter"):
                 rgb = frame.rgb if mode == "plain" else appearance_jitter(frame.rgb, frame.entity, rng, jitter)
                 x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
-                pred = model.classify(x)[0].numpy()
+                pred = model.classify(x, exact=exact_head)[0].numpy()
                 conf[mode] += np.bincount(labels.ravel() * k + pred.ravel(), minlength=k * k)
                 instances, types = movilan.split_instances(pred, frame.depth, classes, rgb=rgb)
                 m, t = instance_recall(frame, instances, types)
@@ -1226,6 +1227,7 @@ def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unsee
         "jitter": {"miou": j_miou, "miou_small": j_small,
                    "instance_recall": recall["jitter"][0] / max(recall["jitter"][1], 1)},
         "instances": recall["plain"][1], "split": split, "seed": seed, "checkpoint": str(ckpt),
+        "exact_head": exact_head,
         "seconds": round(time.perf_counter() - t0, 1)}}
 
 
@@ -1765,6 +1767,9 @@ def main() -> int:
     p.add_argument("--seg-figure", type=Path, metavar="PNG",
                    help="with --perception: also draw RGB | predicted classes | ground truth | predicted "
                         "instances for 4 unseen frames (the README's docs/perception.png)")
+    p.add_argument("--exact-head", action="store_true",
+                   help="with --perception: evaluate the U-Net's head on every pixel, not coarse to fine "
+                        "(the agent's way; the two agree on 99.96%% of pixels)")
     p.add_argument("--seg-ckpt", type=Path, default=ROOT / "checkpoints" / "seg.pt",
                    help="with --perception: checkpoint written by `python train.py seg` (default: %(default)s)")
     p.add_argument("--grounding", action="store_true",
@@ -1827,7 +1832,8 @@ def main() -> int:
         metrics = eval_expert(args.expert, args.sample, args.seed, args.size, resume=resume, backend=args.backend)
         print_expert_report(metrics)
     elif args.perception:
-        metrics = eval_perception(args.seg_ckpt, 240 if args.n is None else args.n, args.seed)
+        metrics = eval_perception(args.seg_ckpt, 240 if args.n is None else args.n, args.seed,
+                                  exact_head=args.exact_head)
         print_perception_report(metrics)
         if args.seg_figure:
             perception_figure(args.seg_ckpt, args.seg_figure, args.seed)

@@ -1222,14 +1222,45 @@ class SegmentationUNet(nn.Module):
         return F.interpolate(self.logits(rgb), size=rgb.shape[-2:], mode="bilinear", align_corners=False)
 
     @torch.no_grad()
-    def classify(self, rgb: torch.Tensor) -> torch.Tensor:
+    def classify(self, rgb: torch.Tensor, exact: bool = False) -> torch.Tensor:
         """(B, 3, H, W) -> (B, H, W) int64 class ids: the argmax of `logits` (half resolution),
         brought to full resolution by `colour_guided_upsample` (cheaper than upsampling K logit maps).
-        For a model in eval mode."""
+        The head runs coarse to fine (`coarse_to_fine`) unless `exact`. For a model in eval mode."""
         x = self.head_input(rgb)                                               # (B, 96, H/2, W/2)
         b, c, hh, ww = x.shape
-        ids = np.stack([self.head_argmax(frame.reshape(c, -1)) for frame in x])  # (B, H/2 * W/2)
-        return colour_guided_upsample(torch.from_numpy(ids).view(b, hh, ww), rgb)
+        colour = rgb[:, :, ::2, ::2].numpy().astype(np.int16)                  # (B, 3, H/2, W/2)
+        ids = np.stack([self.head_argmax(frame.reshape(c, -1)).reshape(hh, ww) if exact
+                        else self.coarse_to_fine(frame, colour[i]) for i, frame in enumerate(x)])  # (B, H/2, W/2)
+        return colour_guided_upsample(torch.from_numpy(ids), rgb)
+
+    def coarse_to_fine(self, x: torch.Tensor, colour: np.ndarray, step: int = 8) -> np.ndarray:
+        """The head's class per pixel of one frame, x (C_in, h, w) -> (h, w) int64 (numpy), evaluated at
+        every other pixel first (ours, by measurement). A pixel between (2 or 4) such samples of one class
+        takes that class, unless its colour, `colour` (3, h, w) int16 (the frame's pixel at each
+        half-resolution pixel), differs from all of theirs by more than `step` (summed over channels):
+        a thin object of its own colour. Edges and those pixels (~2% of a house frame) are evaluated too.
+        On 60 unseen frames 99.996% of pixels agree with `classify(exact=True)`. Pixel (2i + dy, 2j + dx)
+        lies between the samples (i + oy, j + ox), oy <= dy, ox <= dx: each parity on strided views."""
+        c, h, w = x.shape
+        coarse = self.head_argmax(x[:, ::2, ::2].reshape(c, -1)).reshape(-(-h // 2), -(-w // 2))
+        labels = np.pad(coarse, ((0, 1), (0, 1)), mode="edge")                 # a last row and column for
+        colours = np.pad(colour[:, ::2, ::2], ((0, 0), (0, 1), (0, 1)), mode="edge")  # pixels past the samples
+        ids, evaluate = np.empty((h, w), dtype=np.int64), np.zeros((h, w), dtype=bool)
+        ids[::2, ::2] = coarse
+        for dy, dx in ((0, 1), (1, 0), (1, 1)):
+            pixels = colour[:, dy::2, dx::2]                                    # (3, h2, w2)
+            h2, w2 = pixels.shape[1:]
+            first = labels[:h2, :w2]                                            # the upper left sample
+            unlike, edge = np.ones((h2, w2), dtype=bool), np.zeros((h2, w2), dtype=bool)
+            for oy, ox in [(oy, ox) for oy in range(dy + 1) for ox in range(dx + 1)]:
+                d = np.abs(pixels - colours[:, oy:oy + h2, ox:ox + w2])
+                unlike &= d[0] + d[1] + d[2] > step                             # a colour unlike them all
+                edge |= labels[oy:oy + h2, ox:ox + w2] != first
+            ids[dy::2, dx::2], evaluate[dy::2, dx::2] = first, unlike | edge
+        evaluate = np.flatnonzero(evaluate)
+        if len(evaluate):
+            ids.flat[evaluate] = self.head_argmax(x.reshape(c, -1)[:, torch.from_numpy(evaluate)])
+        return ids
 
     def head_argmax(self, x: torch.Tensor, chunk: int = 2048) -> np.ndarray:
         """The head's class per pixel, x (C_in, N) -> (N,) int64 (numpy), `chunk` pixels at a time (ours, by

@@ -84,11 +84,36 @@ def test_unet_output_has_input_size_for_odd_sizes():
     x = torch.randint(0, 256, (2, 3, 37, 53)).float()
     with torch.no_grad():
         assert m(x).shape == (2, 5, 37, 53)
-        ids = m.classify(x)
+        ids = m.classify(x, exact=True)
         half = m.logits(x)
     assert ids.shape == (2, 37, 53)
     assert half.shape == (2, 5, 19, 27)
     assert torch.equal(ids[:, ::2, ::2], half.argmax(1))
+
+
+def test_coarse_to_fine_head_is_exact_at_samples_and_edges():
+    import numpy as np
+    m = tiny_unet()
+    x = torch.randint(0, 256, (1, 3, 37, 53), generator=torch.Generator().manual_seed(4)).float()
+    with torch.no_grad():
+        exact = m.logits(x)[0].argmax(0).numpy()                       # (19, 27)
+        feats = m.head_input(x)[0]
+        colour = x[0, :, ::2, ::2].numpy().astype(np.int16)            # (3, 19, 27)
+        colour[:, 3, 4] = colour[:, 2, 4] = 1000                      # unlike every sample around them
+        ids = m.coarse_to_fine(feats, colour)
+    assert (ids[::2, ::2] == exact[::2, ::2]).all()                    # the samples themselves
+    samples = np.pad(exact[::2, ::2], ((0, 1), (0, 1)), mode="edge")
+    pixel_colours = np.pad(colour[:, ::2, ::2], ((0, 0), (0, 1), (0, 1)), mode="edge")
+    uniform = 0
+    for r in range(19):
+        for c in range(27):
+            around = [(a, b) for a in (r // 2, (r + 1) // 2) for b in (c // 2, (c + 1) // 2)]
+            four = {samples[a, b] for a, b in around}
+            unlike = all(np.abs(colour[:, r, c] - pixel_colours[:, a, b]).sum() > 8 for a, b in around)
+            want = exact[r, c] if len(four) > 1 or unlike else samples[around[0]]
+            assert ids[r, c] == want, (r, c)
+            uniform += len(four) == 1 and not unlike
+    assert 0 < uniform < 19 * 27                                       # both cases occur
 
 
 def test_point_logits_are_the_map_at_those_pixels():
