@@ -1193,15 +1193,22 @@ class SegmentationUNet(nn.Module):
         pixels are independent per pixel, so a training step may score a few sampled pixels
         (train.py seg) at the cost of those; rgb may be uint8; `feats`: the encoder's maps, if
         already computed."""
+        return self.head(self.point_head_input(rgb, points, feats)[..., None])[..., 0]   # (B, K, N)
+
+    def point_head_input(self, rgb: torch.Tensor, points: torch.Tensor, feats: list[torch.Tensor] | None = None,
+                         decoded: torch.Tensor | None = None) -> torch.Tensor:
+        """`head_input` at N half-resolution pixels per frame, points (B, N, 2) as (row, column): (B, C, N).
+        `feats`, `decoded`: the encoder's maps and the decoder's, if already computed."""
         b, _, h, w = rgb.shape
         hh, ww = -(-h // 2), -(-w // 2)
         rows, cols = points[..., 0], points[..., 1]                            # (B, N)
         feats = feats if feats is not None else self.encode(rgb.float())
+        decoded = decoded if decoded is not None else self.decode(feats)
         # Bilinear with border padding at the half-resolution pixel centres in grid_sample's
         # [-1, 1] coordinates is F.interpolate(align_corners=False) there.
         grid = torch.stack([(2 * cols + 1) / ww - 1, (2 * rows + 1) / hh - 1], -1)[:, :, None].float()
         up = [F.grid_sample(m, grid, mode="bilinear", padding_mode="border", align_corners=False)
-              for m in (self.decode(feats), feats[0])]                         # (B, 48 | 16, N, 1)
+              for m in (decoded, feats[0])]                                    # (B, 48 | 16, N, 1)
         # Image stem: its 3x3 stride-2 window at each point (zero outside the frame, the conv's
         # padding), as a matmul with the conv's weights; only the window's pixels are transformed.
         d = torch.arange(3) - 1
@@ -1212,10 +1219,13 @@ class SegmentationUNet(nn.Module):
         pixels = rgb.flatten(2).gather(2, flat[:, None].expand(-1, 3, -1))     # (B, 3, N * 9)
         x = self.stem_input(pixels[..., None])[..., 0] * inside[:, None]       # (B, 6, N * 9)
         patches = x.view(b, 6, -1, 9).permute(0, 1, 3, 2).flatten(1, 2)        # (B, 54, N)
-        image = (self.image_stem[0].weight.flatten(1) @ patches)[..., None]    # (B, 16, N, 1)
+        stem = self.image_stem[0]
+        image = (stem.weight.flatten(1) @ patches)[..., None]                  # (B, 16, N, 1)
+        if stem.bias is not None:                                              # BatchNorm folded in
+            image = image + stem.bias[:, None, None]
         image = self.image_stem[2](self.image_stem[1](image))
         centre = pixels.view(b, 3, -1, 9)[..., 4:5]                            # (B, 3, N, 1)
-        return self.head(torch.cat(up + [image] + self.chroma_features(centre), 1))[..., 0]  # (B, K, N)
+        return torch.cat(up + [image] + self.chroma_features(centre), 1)[..., 0]  # (B, C, N)
 
     def forward(self, rgb: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) -> (B, K, H, W) class logits, bilinearly upsampled."""
@@ -1223,29 +1233,44 @@ class SegmentationUNet(nn.Module):
 
     @torch.no_grad()
     def classify(self, rgb: torch.Tensor, exact: bool = False) -> torch.Tensor:
-        """(B, 3, H, W) -> (B, H, W) int64 class ids: the argmax of `logits` (half resolution),
-        brought to full resolution by `colour_guided_upsample` (cheaper than upsampling K logit maps).
-        The head runs coarse to fine (`coarse_to_fine`) unless `exact`. For a model in eval mode."""
-        x = self.head_input(rgb)                                               # (B, 96, H/2, W/2)
-        b, c, hh, ww = x.shape
+        """(B, 3, H, W) -> (B, H, W) int64 class ids: the argmax of `logits` (half resolution), brought
+        to full resolution by `colour_guided_upsample` (cheaper than upsampling K logit maps). The head
+        runs coarse to fine (`coarse_to_fine`, on `point_head_input`) unless `exact`. For eval mode."""
+        b, _, h, w = rgb.shape
+        hh, ww = -(-h // 2), -(-w // 2)
+        if exact:
+            x = self.head_input(rgb)                                           # (B, 96, H/2, W/2)
+            ids = np.stack([self.head_argmax(frame.reshape(x.shape[1], -1)).reshape(hh, ww) for frame in x])
+            return colour_guided_upsample(torch.from_numpy(ids), rgb)
+        feats = self.encode(rgb)
+        decoded = self.decode(feats)
         colour = rgb[:, :, ::2, ::2].numpy().astype(np.int16)                  # (B, 3, H/2, W/2)
-        ids = np.stack([self.head_argmax(frame.reshape(c, -1)).reshape(hh, ww) if exact
-                        else self.coarse_to_fine(frame, colour[i]) for i, frame in enumerate(x)])  # (B, H/2, W/2)
-        return colour_guided_upsample(torch.from_numpy(ids), rgb)
+        ids = []
+        for i in range(b):
+            def classes_at(flat, i=i):                                          # half-resolution pixel
+                flat = torch.from_numpy(flat)                                   # indices -> classes
+                points = torch.stack([flat // ww, flat % ww], -1)[None]         # (1, N, 2)
+                return self.head_argmax(self.point_head_input(
+                    rgb[i:i + 1], points, [f[i:i + 1] for f in feats], decoded[i:i + 1])[0])
+            ids.append(self.coarse_to_fine(classes_at, colour[i]))
+        return colour_guided_upsample(torch.from_numpy(np.stack(ids)), rgb)
 
-    def coarse_to_fine(self, x: torch.Tensor, colour: np.ndarray, step: int = 8) -> np.ndarray:
-        """The head's class per pixel of one frame, x (C_in, h, w) -> (h, w) int64 (numpy), evaluated at
-        every other pixel first (ours, by measurement). A pixel between (2 or 4) such samples of one class
-        takes that class, unless its colour, `colour` (3, h, w) int16 (the frame's pixel at each
-        half-resolution pixel), differs from all of theirs by more than `step` (summed over channels):
-        a thin object of its own colour. Edges and those pixels (~2% of a house frame) are evaluated too.
-        On 60 unseen frames 99.996% of pixels agree with `classify(exact=True)`. Pixel (2i + dy, 2j + dx)
-        lies between the samples (i + oy, j + ox), oy <= dy, ox <= dx: each parity on strided views."""
-        c, h, w = x.shape
-        coarse = self.head_argmax(x[:, ::2, ::2].reshape(c, -1)).reshape(-(-h // 2), -(-w // 2))
+    @staticmethod
+    def coarse_to_fine(classes_at, colour: np.ndarray, step: int = 8) -> np.ndarray:
+        """The head's class per half-resolution pixel of one frame, (h, w) int64, from `classes_at`
+        (flat pixel indices (N,) -> their classes (N,)), asked for every other pixel first (ours, by
+        measurement). A pixel between (2 or 4) such samples of one class takes that class, unless its
+        colour, `colour` (3, h, w) int16 (the frame's pixel at each half-resolution pixel), differs from
+        all of theirs by more than `step` (summed over channels): a thin object of its own colour. Edges
+        and those pixels (~2% of a house frame) are asked too. On 60 unseen frames 99.996% of pixels agree
+        with `classify(exact=True)`, for a third of the head's work. Pixel (2i + dy, 2j + dx) lies
+        between the samples (i + oy, j + ox), oy <= dy, ox <= dx: each parity on strided views."""
+        _, h, w = colour.shape
+        samples = (np.arange(0, h, 2)[:, None] * w + np.arange(0, w, 2)).ravel()
+        coarse = classes_at(samples).reshape(-(-h // 2), -(-w // 2))
         labels = np.pad(coarse, ((0, 1), (0, 1)), mode="edge")                 # a last row and column for
         colours = np.pad(colour[:, ::2, ::2], ((0, 0), (0, 1), (0, 1)), mode="edge")  # pixels past the samples
-        ids, evaluate = np.empty((h, w), dtype=np.int64), np.zeros((h, w), dtype=bool)
+        ids, ask = np.empty((h, w), dtype=np.int64), np.zeros((h, w), dtype=bool)
         ids[::2, ::2] = coarse
         for dy, dx in ((0, 1), (1, 0), (1, 1)):
             pixels = colour[:, dy::2, dx::2]                                    # (3, h2, w2)
@@ -1256,10 +1281,10 @@ class SegmentationUNet(nn.Module):
                 d = np.abs(pixels - colours[:, oy:oy + h2, ox:ox + w2])
                 unlike &= d[0] + d[1] + d[2] > step                             # a colour unlike them all
                 edge |= labels[oy:oy + h2, ox:ox + w2] != first
-            ids[dy::2, dx::2], evaluate[dy::2, dx::2] = first, unlike | edge
-        evaluate = np.flatnonzero(evaluate)
-        if len(evaluate):
-            ids.flat[evaluate] = self.head_argmax(x.reshape(c, -1)[:, torch.from_numpy(evaluate)])
+            ids[dy::2, dx::2], ask[dy::2, dx::2] = first, unlike | edge
+        ask = np.flatnonzero(ask)
+        if len(ask):
+            ids.flat[ask] = classes_at(ask)
         return ids
 
     def head_argmax(self, x: torch.Tensor, chunk: int = 2048) -> np.ndarray:

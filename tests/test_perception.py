@@ -91,29 +91,35 @@ def test_unet_output_has_input_size_for_odd_sizes():
     assert torch.equal(ids[:, ::2, ::2], half.argmax(1))
 
 
-def test_coarse_to_fine_head_is_exact_at_samples_and_edges():
+def test_coarse_to_fine_asks_at_samples_edges_and_unlike_colours():
     import numpy as np
+    truth = ((np.arange(19)[:, None] // 5 + np.arange(27) // 7) % 3).astype(np.int64)   # blocks, (19, 27)
+    truth[:, 9] = 4                                  # a line one pixel wide between two sample columns
+    colour = np.zeros((3, 19, 27), dtype=np.int16)
+    colour[:, :, 9] = 200                            # of its own colour
+    asked = []
+
+    def classes_at(flat):
+        asked.append(len(flat))
+        return truth.ravel()[flat]
+    ids = models.SegmentationUNet.coarse_to_fine(classes_at, colour)
+    assert (ids == truth).all()
+    assert asked[0] == 10 * 14 and 19 < asked[1] < 19 * 27 - asked[0]  # the samples, then some pixels
+    colour[:, :, 9] = 0                              # the line in the colour of the blocks beside it
+    ids = models.SegmentationUNet.coarse_to_fine(lambda flat: truth.ravel()[flat], colour)
+    others = np.r_[0:9, 10:27]
+    assert (ids[:, 9] != 4).any()                    # missed away from edges: the method's limit
+    assert (ids[:, others] == truth[:, others]).all()
+
+
+def test_classify_coarse_to_fine_mostly_agrees_with_the_exact_head():
+    torch.manual_seed(0)
     m = tiny_unet()
-    x = torch.randint(0, 256, (1, 3, 37, 53), generator=torch.Generator().manual_seed(4)).float()
+    x = torch.randint(0, 256, (2, 3, 37, 53), generator=torch.Generator().manual_seed(4)).float()
     with torch.no_grad():
-        exact = m.logits(x)[0].argmax(0).numpy()                       # (19, 27)
-        feats = m.head_input(x)[0]
-        colour = x[0, :, ::2, ::2].numpy().astype(np.int16)            # (3, 19, 27)
-        colour[:, 3, 4] = colour[:, 2, 4] = 1000                      # unlike every sample around them
-        ids = m.coarse_to_fine(feats, colour)
-    assert (ids[::2, ::2] == exact[::2, ::2]).all()                    # the samples themselves
-    samples = np.pad(exact[::2, ::2], ((0, 1), (0, 1)), mode="edge")
-    pixel_colours = np.pad(colour[:, ::2, ::2], ((0, 0), (0, 1), (0, 1)), mode="edge")
-    uniform = 0
-    for r in range(19):
-        for c in range(27):
-            around = [(a, b) for a in (r // 2, (r + 1) // 2) for b in (c // 2, (c + 1) // 2)]
-            four = {samples[a, b] for a, b in around}
-            unlike = all(np.abs(colour[:, r, c] - pixel_colours[:, a, b]).sum() > 8 for a, b in around)
-            want = exact[r, c] if len(four) > 1 or unlike else samples[around[0]]
-            assert ids[r, c] == want, (r, c)
-            uniform += len(four) == 1 and not unlike
-    assert 0 < uniform < 19 * 27                                       # both cases occur
+        fast, exact = m.classify(x), m.classify(x, exact=True)
+    assert fast.shape == exact.shape == (2, 37, 53)
+    assert (fast == exact).float().mean() > 0.95
 
 
 def test_point_logits_are_the_map_at_those_pixels():
