@@ -333,6 +333,22 @@ def bench_ground(ckpt=None, n=30):
           f"{lingunet.cfg.encoder_size}x{lingunet.cfg.encoder_size})")
 
 
+def host_line(n=1024):
+    """What the per-core figures depend on: the CPU, the vector instructions PyTorch uses on it and
+    a 1-thread float32 matmul rate. Machines of one kind differ (the same commit took 51 ms per agent
+    step on one host and 81 ms on another), so a figure is only comparable beside this line."""
+    import platform
+    import torch
+    torch.set_num_threads(1)
+    cpuinfo = Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []
+    model = next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")),
+                 platform.processor() or "unknown CPU")
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    seconds = median_ms(5, 1, lambda i: a @ b) / 1000
+    return (f"host: {model}, torch CPU capability {torch.backends.cpu.get_cpu_capability()}, "
+            f"1-thread sgemm {2 * n ** 3 / seconds / 1e9:.0f} GFLOPS")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description="Speed figures of movilan-pytorch (one line per figure).")
     parser.add_argument("what", choices=["sim", "alfred", "lang", "map", "seg", "soak", "agent", "ground"], help="which component to time")
@@ -350,6 +366,8 @@ def main(argv=None):
     parser.add_argument("--lingunet-ckpt", default=str(Path(__file__).resolve().parent / "checkpoints" / "lingunet.pt"),
                         help="ground: LingUNet checkpoint (default: %(default)s; untrained if absent)")
     args = parser.parse_args(argv)
+    if args.what in ("lang", "map", "seg", "agent", "ground"):
+        print(host_line(), flush=True)
     if args.what == "soak":
         bench_soak(args.episodes, args.every, args.size)
     elif args.what == "sim":
