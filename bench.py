@@ -7,8 +7,10 @@
     python bench.py seg        # segmentation ms per 300x300 frame (one thread): U-Net + instance split
     python bench.py soak       # resident memory over 1,000 generated episodes replayed by the expert
     python bench.py ground     # LingUNet ms per 300x300 frame (one thread) on top of the shared backbone pass
+    python bench.py agent      # MoViLan.act ms per step (one thread, simulator excluded), learned and GT segmentation
 
-Pin to one core for the per-core figures: `taskset -c 0 python bench.py sim`.
+Pin to one core for the per-core figures: `taskset -c 0 python bench.py sim`. The torch figures (lang, map,
+seg, agent, ground) start with a host line: the CPU, its vector instructions and a 1-thread matmul rate.
 """
 import argparse
 import sys
@@ -335,8 +337,9 @@ def bench_ground(ckpt=None, n=30):
 
 def host_line(n=1024):
     """What the per-core figures depend on: the CPU, the vector instructions PyTorch uses on it and
-    a 1-thread float32 matmul rate. Machines of one kind differ (the same commit took 51 ms per agent
-    step on one host and 81 ms on another), so a figure is only comparable beside this line."""
+    a 1-thread float32 matmul rate. Machines of one kind differ, and one machine differs from minute to
+    minute (the same commit took 51 to 81 ms per agent step), so a figure is comparable only beside
+    this line."""
     import platform
     import torch
     torch.set_num_threads(1)
