@@ -342,12 +342,14 @@ def host_line(n=1024):
     this line."""
     import platform
     import torch
+    threads = torch.get_num_threads()    # restored after: bench.py lang times training on torch's default
     torch.set_num_threads(1)
     cpuinfo = Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []
     model = next((line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")),
                  platform.processor() or "unknown CPU")
     a, b = torch.randn(n, n), torch.randn(n, n)
     seconds = median_ms(5, 1, lambda i: a @ b) / 1000
+    torch.set_num_threads(threads)
     return (f"host: {model}, torch CPU capability {torch.backends.cpu.get_cpu_capability()}, "
             f"1-thread sgemm {2 * n ** 3 / seconds / 1e9:.0f} GFLOPS")
 
