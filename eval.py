@@ -572,6 +572,8 @@ DEFAULT_ROWS = ROWS[:2]
 """The rows `python eval.py` prints (the paper's Table 1: the agent and its + PerfectMap ablation); the
 others come with --rows: + GTSeg, the projection-only map, and both ground-truth stand-ins at once (what
 the behaviours and the planner alone reach)."""
+PAPER_DESCRIPTION = "ALFRED tests_unseen, human instructions, Unity AI2-THOR"
+"""What the paper's Table 1 and 2 figures were measured on (printed beside ours, which differ)."""
 PAPER_TABLE1 = {"MoViLan": {"success_rate": 0.37, "goal_condition_rate": 0.45},
                 "MoViLan + PerfectMap": {"success_rate": 0.60, "goal_condition_rate": 0.72}}
 SUBGOAL_TYPES = ("GotoLocation", "PickupObject", "PutObject", "ToggleObject", "HeatObject", "CoolObject",
@@ -934,6 +936,8 @@ def subgoal_rates(records):
 def print_agent_report(m):
     print(f"\n{m['data']}: {m.get('episodes', 0)} episodes, {m['seconds']} s")
     print("Table 1 (task success SR, goal conditions GC, path-length weighted; 95% Wilson intervals)")
+    print(f"  ours:  {m.get('data_description', m['data'])}")
+    print(f"  paper: {m.get('paper_description', PAPER_DESCRIPTION)} (a different benchmark: compare with care)")
     print(f"{'row':28s} {'SR':>6s} {'95% CI':>13s} {'GC':>6s} {'95% CI':>13s} {'PLW-SR':>7s} {'PLW-GC':>7s}  paper SR / GC")
     for row, s in m["ablations"].items():
         paper = PAPER_TABLE1.get(row)
@@ -1018,11 +1022,16 @@ def merge_results(paths):
     return agent_results(records, rows, parts[0]["data"], sum(p["seconds"] for p in parts), subs)
 
 
-def default_episodes(n_per_type=4, seed=0):
-    """The embedded benchmark: generated episodes in ALFRED's unseen rooms, n_per_type per task type."""
-    from house import alfred, tasks
-    records = tasks.generate(7 * n_per_type, "unseen", seed)
-    return [alfred.episode_from_record(r, f"generated:unseen:{seed}:{i}") for i, r in enumerate(records)]
+def default_episodes(n_per_type=8, split="test", seed=None):
+    """A generated benchmark of the agent (house/config.py AGENT_SPLITS): n_per_type episodes per task
+    type in the split's rooms, at the split's seed unless another is given."""
+    from house import alfred, config, tasks
+    rooms, split_seed = config.AGENT_SPLITS[split]
+    seed = split_seed if seed is None else seed
+    records = tasks.generate(7 * n_per_type, rooms, seed)
+    return [alfred.episode_from_record(r, f"generated:{rooms}:{seed}:{i}") for i, r in enumerate(records)]
+
+
 # Perception (issue 12): frames rendered at random reachable poses with the generator's random
 # object placements, appearance jitter, and the segmentation figures (mIoU, small-object mIoU,
 # instance recall). train.py seg draws its frames from the same sampler, in rooms('training').
@@ -1555,14 +1564,26 @@ def agent_main(p, args):
             keep = set(config.rooms(args.rooms))
             episodes = [e for e in episodes if e.scene["scene_num"] in keep]
         data = str(args.episodes) + (f" (rooms {args.rooms})" if args.rooms else "")
+        about = {"split": args.rooms or "all", "episodes_file": str(args.episodes), "seed": args.seed or 0,
+                 "data_description": f"ALFRED trajectories of {args.episodes.name}, human instructions, "
+                                     f"built-in house, rooms {args.rooms or 'all'}"}
     else:
-        n = args.n or 28
-        episodes = default_episodes(-(-n // 7), args.seed)[:n]
-        data = f"embedded benchmark (unseen rooms, seed {args.seed}, first annotation of each trajectory)"
+        split, seed = args.split or "test", args.seed
+        seed = config.AGENT_SPLITS[split][1] if seed is None else seed
+        n = args.n or 56
+        if n % 7:
+            raise UsageError(f"--n {n}: a multiple of 7 (one episode per task type), e.g. 7 or 14")
+        episodes = default_episodes(n // 7, split, seed)
+        data = f"generated benchmark (split {split}, seed {seed}, first annotation of each trajectory)"
+        about = {"split": split, "seed": seed,
+                 "data_description": f"generated instructions, built-in house, split {split}, seed {seed}"}
+    about.update(sample=args.sample, paper_description=PAPER_DESCRIPTION)
     spec = {"parse": args.parse, "lang_ckpt": args.lang_ckpt, "graph": None if args.no_graph else args.graph,
             "max_steps": args.max_steps}
-    result = eval_agent(episodes, data, rows, spec, args.workers, args.shard, args.sample, args.seed,
+    sample_seed = (args.seed or 0) if args.episodes is not None else 0
+    result = eval_agent(episodes, data, rows, spec, args.workers, args.shard, args.sample, sample_seed,
                         subgoals=args.subgoals, figures=args.figures, first_annotation=args.episodes is None)
+    result.update(about)
     return result
 
 
@@ -1738,7 +1759,9 @@ def main() -> int:
                         "plans to replay, e.g. ../shared/data/alfred/valid_seen.jsonl.gz")
     p.add_argument("--sample", type=natural_int, default=0, metavar="N",
                    help="with --expert or --episodes: a fixed sample of N trajectories (default: all)")
-    p.add_argument("--seed", type=int, default=0, help="seed of --sample (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="the agent's generated benchmark: which one (default: the --split's seed, house/config.py "
+                        "DEV_SEED / TEST_SEED); --sample and the other jobs: their random seed (default: 0)")
     p.add_argument("--size", type=positive_int, default=300, help="frame width and height (default: %(default)s)")
     p.add_argument("--n", type=positive_int, default=None,
                    help="default job: how many episodes of the embedded benchmark (default: 28, 4 per task type); "
@@ -1746,8 +1769,10 @@ def main() -> int:
     p.add_argument("--slots", type=Path, metavar="DIR",
                    help="slot data in the MoViLan/JointBERT layout ({train,dev,test}/seq.in, "
                         "seq.out, label), e.g. ../shared/data/movilan_slots")
-    p.add_argument("--split", default="test", choices=["train", "dev", "test"],
-                   help="which split of --slots to score (default: %(default)s)")
+    p.add_argument("--split", default=None, choices=["train", "dev", "test"],
+                   help="the agent's generated benchmark: dev (8 train rooms held out: trace failures and choose "
+                        "rules here) or test (ALFRED's 12 unseen rooms: report only); with --slots: which split "
+                        "of the slot data to score (default: test)")
     p.add_argument("--ckpt", type=Path, default=ROOT / "checkpoints" / "lang.pt",
                    help="checkpoint written by `python train.py lang` (default: %(default)s)")
     p.add_argument("--mapping", action="store_true",
@@ -1806,6 +1831,19 @@ def main() -> int:
         args.out = args.out or args.resume
     if args.out:
         check_output_path(args.out)
+    agent_job = not (args.expert is not None or args.slots is not None or args.mapping or args.perception
+                     or args.grounding or args.language_only or args.disambiguation is not None)
+    if args.split == "train" and args.slots is None:
+        raise UsageError("--split train: only with --slots (the agent's splits are dev and test)")
+    if args.split is not None and args.episodes is not None:
+        raise UsageError("--split picks a generated benchmark; with --episodes choose the rooms with --rooms")
+    if args.split is not None and not (agent_job or args.slots is not None):
+        raise UsageError("--split goes with the agent's generated benchmark or --slots")
+    if args.perception or args.grounding:
+        if args.rooms not in (None, "unseen", "dev", "training", "train"):
+            raise UsageError(f"--rooms {args.rooms}: --perception and --grounding take unseen, dev, training or train")
+    if not agent_job or args.episodes is not None or args.scene is not None or args.instruction is not None:
+        args.seed = 0 if args.seed is None else args.seed
     resume = read_json(args.resume, "--resume") if args.resume is not None else None
     if args.threads:
         import torch
@@ -1833,18 +1871,18 @@ def main() -> int:
         print_expert_report(metrics)
     elif args.perception:
         metrics = eval_perception(args.seg_ckpt, 240 if args.n is None else args.n, args.seed,
-                                  exact_head=args.exact_head)
+                                  split=args.rooms or "unseen", exact_head=args.exact_head)
         print_perception_report(metrics)
         if args.seg_figure:
             perception_figure(args.seg_ckpt, args.seg_figure, args.seed)
         metrics.update(eval_grounding(args.lingunet_ckpt, 300 if args.n is None else args.n, args.seed,
-                                      size=None if args.size == 300 else args.size))
+                                      args.rooms or "unseen", size=None if args.size == 300 else args.size))
         print_grounding_report(metrics)
         if args.ground_figure:
             grounding_figure(args.lingunet_ckpt, args.ground_figure, args.seed)
     elif args.grounding:
         metrics = eval_grounding(args.lingunet_ckpt, 300 if args.n is None else args.n, args.seed,
-                                 size=None if args.size == 300 else args.size)
+                                 args.rooms or "unseen", size=None if args.size == 300 else args.size)
         print_grounding_report(metrics)
         if args.image_bank is not None:
             if not args.image_bank.is_dir():

@@ -36,6 +36,15 @@ UNSEEN_ROOMS = (9, 10, 29, 215, 219, 226, 308, 315, 325, 404, 424, 425)
 DEV_ROOMS = (5, 25, 214, 224, 305, 316, 417, 427)
 ALL_ROOMS = tuple(base + i for base in (0, 200, 300, 400) for i in range(1, 31))
 
+# The generated benchmarks of the agent, fixed before any run is made with them. dev: episodes in
+# DEV_ROOMS, where failures are traced and every rule, threshold and variant is chosen. test: episodes
+# in UNSEEN_ROOMS, the default job, run to report and never to debug. The seed-0 episodes of the
+# unseen rooms were traced while the agent's rules were written, so they are neither dev nor test.
+DEV_SEED = 0
+TEST_SEED = 2026
+AGENT_SPLITS = {"dev": ("dev", DEV_SEED), "test": ("unseen", TEST_SEED)}
+"""Agent split -> (room split of rooms(), the seed of its generated episodes)."""
+
 
 def rooms(split):
     """FloorPlan numbers of a split.
