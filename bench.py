@@ -280,7 +280,7 @@ def bench_agent(n_episodes=2, seed=0):
     episodes = [alfred.episode_from_record(r, "bench") for r in tasks.generate(n_episodes, "dev", seed)]
     rows = ["MoViLan + GTSeg"] + (["MoViLan"] if (E.CHECKPOINTS / "seg.pt").exists() else [])
     for row in rows:
-        agent, notes, flags = E.load_agent(row, "expert")
+        agent, flags = E.load_agent(row, "expert")
         times = []
         act = agent.act
 
@@ -294,8 +294,7 @@ def bench_agent(n_episodes=2, seed=0):
             E.run_episode(agent, flags, episode, episode.annotations[0], "expert", max_steps=200)
         times = np.array(times) * 1000
         print(f"agent {row}: {np.mean(times):.1f} ms/step mean, {np.median(times):.1f} median, "
-              f"{np.percentile(times, 95):.1f} p95 over {len(times)} steps (one thread, simulator excluded)"
-              + (f"; {'; '.join(notes)}" if notes else ""))
+              f"{np.percentile(times, 95):.1f} p95 over {len(times)} steps (one thread, simulator excluded)")
 
 
 def bench_ground(ckpt=None, n=30):

@@ -626,51 +626,100 @@ def expert_behaviours(episode, types, sentences=()):
     return out
 
 
-def load_agent(row, parse="language", lang_ckpt=None, graph=None):
-    """The agent of one ablation row, its modules from checkpoints/ (a missing one named with the
-    train.py command that makes it). Returns (agent, notes, observe-flags)."""
+TRAIN_COMMANDS = {"lang.pt": LANG_COMMAND, "graph.json": "python train.py graph", "gcn.pt": "python train.py gcn",
+                  "seg.pt": "python train.py seg", "lingunet.pt": "python train.py lingunet"}
+"""Checkpoint file -> the command that makes it (named when a row needs one that is missing)."""
+
+
+def row_flags(row):
+    """What an ablation row's name asks for: ground-truth segmentation (+ GTSeg), the true map
+    (+ PerfectMap), or the projection without the GCN."""
+    return {"gt_seg": "GTSeg" in row, "true_map": row.endswith("PerfectMap"),
+            "projection_only": row == "MoViLan (projection only)"}
+
+
+def row_checkpoints(row, parse="language", lang_ckpt=None, graph=None, checkpoints=None):
+    """{name: path} of every checkpoint the row runs on. A row never falls back to a weaker stand-in:
+    only + GTSeg rows run without seg.pt, only + PerfectMap and projection-only rows without gcn.pt."""
+    folder = Path(checkpoints or CHECKPOINTS)
+    flags = row_flags(row)
+    need = {}
+    if parse == "language":
+        need["lang.pt"] = Path(lang_ckpt or folder / "lang.pt")
+        if graph is not False:
+            need["graph.json"] = Path(graph or folder / "graph.json")
+    if not (flags["true_map"] or flags["projection_only"]):
+        need["gcn.pt"] = folder / "gcn.pt"
+    if not flags["gt_seg"]:
+        need["seg.pt"] = folder / "seg.pt"
+    need["lingunet.pt"] = folder / "lingunet.pt"
+    return need
+
+
+def missing_checkpoints(rows, spec):
+    """One line per row that needs a checkpoint which is not there, naming the command that makes it."""
+    lines = []
+    for row in rows:
+        for name, path in row_checkpoints(row, spec["parse"], spec.get("lang_ckpt"), spec.get("graph"),
+                                          spec.get("checkpoints")).items():
+            if not path.is_file():
+                lines.append(f"row '{row}' needs {path}: make it with `{TRAIN_COMMANDS[name]}`")
+                break
+    return lines
+
+
+def load_agent(row, parse="language", lang_ckpt=None, graph=None, checkpoints=None):
+    """The agent of one ablation row, every module from its checkpoint (row_checkpoints).
+    Returns (agent, observe-flags). `graph`: a path, None for the default, False for no graph."""
     import movilan
     import models
     import planner
-    notes = []
-    language = knowledge = None
-    if parse == "language":
-        lang = Path(lang_ckpt or CHECKPOINTS / "lang.pt")
-        if not lang.exists():
-            raise FileNotFoundError(f"{lang}: no language checkpoint; make it with `python train.py lang "
-                                    f"--slot-data ../shared/data/movilan_slots` (or run with --parse expert)")
-        language = models.load_joint_bert(lang)
-        graph = Path(graph or CHECKPOINTS / "graph.json")
-        if graph.exists():
-            knowledge = planner.load_graph(graph)
-        else:
-            notes.append(f"no {graph} (python train.py graph): hand-written names only")
-    gcn = None
-    perfect_map = row.endswith("PerfectMap")
-    if row != "MoViLan (projection only)" and not perfect_map:
-        path = CHECKPOINTS / "gcn.pt"
-        if path.exists():
-            gcn = models.load_gcn(path)
-        else:
-            notes.append("no checkpoints/gcn.pt (python train.py gcn): projection-only map")
-    gt_seg = "GTSeg" in row or not (CHECKPOINTS / "seg.pt").exists()
-    if gt_seg and "GTSeg" not in row:
-        notes.append("no checkpoints/seg.pt (python train.py seg): ground-truth segmentation stands in")
-    segmenter = None
-    if not gt_seg:
-        segmenter = movilan.load_segmenter(CHECKPOINTS / "seg.pt")
-    grounding = None
-    if (CHECKPOINTS / "lingunet.pt").exists() and (CHECKPOINTS / "seg.pt").exists():
-        grounding = movilan.load_grounding(CHECKPOINTS / "lingunet.pt")
-    else:
-        notes.append("no checkpoints/lingunet.pt (python train.py lingunet) or seg.pt: several same-type "
-                     "instances in reach are told apart by size alone")
+    spec = {"parse": parse, "lang_ckpt": lang_ckpt, "graph": graph, "checkpoints": checkpoints}
+    missing = missing_checkpoints([row], spec)
+    if missing:
+        raise FileNotFoundError(missing[0])
+    need, flags = row_checkpoints(row, parse, lang_ckpt, graph, checkpoints), row_flags(row)
+    language = models.load_joint_bert(need["lang.pt"]) if "lang.pt" in need else None
+    knowledge = planner.load_graph(need["graph.json"]) if "graph.json" in need else None
+    gcn = models.load_gcn(need["gcn.pt"]) if "gcn.pt" in need else None
+    segmenter = movilan.load_segmenter(need["seg.pt"]) if "seg.pt" in need else None
+    grounding = movilan.load_grounding(need["lingunet.pt"], segmenter=need.get("seg.pt"))
     agent = movilan.MoViLan(language=language, gcn=gcn, segmenter=segmenter, graph=knowledge, grounding=grounding)
-    return agent, notes, {"gt_seg": gt_seg, "true_map": perfect_map}
+    return agent, flags
+
+
+OBSERVATION_KEYS = frozenset({"rgb", "depth", "lastActionSuccess", "errorMessage"})
+"""What every row's agent sees (DESIGN.md: the frame, depth, success and a scrubbed failure reason)."""
+
+
+def observation_keys(flags):
+    """The exact key set a row's agent is handed: + GTSeg adds the anonymous instances, + PerfectMap the
+    true egocentric map."""
+    keys = set(OBSERVATION_KEYS)
+    if flags["gt_seg"]:
+        keys |= {"instances", "instance_types"}
+    if flags["true_map"]:
+        keys.add("true_map")
+    return frozenset(keys)
+
+
+class BoundaryError(RuntimeError):
+    """An observation whose keys are not its row's: a bug in the evaluation, never one episode's failure."""
+
+
+def check_observation(view, flags):
+    """Raise BoundaryError naming the first key the row's agent may not be handed (or is missing)."""
+    keys, allowed = set(view), observation_keys(flags)
+    extra, missing = sorted(keys - allowed), sorted(allowed - keys)
+    if extra:
+        raise BoundaryError(f"the observation holds '{extra[0]}', which this row's agent may not see")
+    if missing:
+        raise BoundaryError(f"the observation lacks '{missing[0]}'")
 
 
 def observe(env, flags, failed_before):
-    """What the agent is handed after a step (house.episode.agent_view), a failed mask made visible."""
+    """What the agent is handed after a step (house.episode.agent_view), a failed mask made visible: a
+    read-only Observation with exactly the row's keys (observation_keys)."""
     from house import episode as ep, maps
     view = ep.agent_view(env.event, flags["gt_seg"])
     if len(env.failed) > failed_before:
@@ -678,7 +727,7 @@ def observe(env, flags, failed_before):
         view["errorMessage"] = ep.failure_reason(env.failed[-1][1])
     if flags["true_map"]:
         view["true_map"] = maps.true_map(env.house, None, map_anchor(env.house))
-    return view
+    return ep.Observation(view)
 
 
 def map_anchor(house):
@@ -713,6 +762,7 @@ def run_episode(agent, flags, episode, annotation, parse="language", trace=None,
     view = observe(env, flags, 0)
     while not env.done and (max_steps is None or env.steps < max_steps):
         failed_before = len(env.failed)
+        check_observation(view, flags)
         action, memory = agent.act(view, memory)
         if trace is not None:
             trace(env, action, memory)
@@ -736,11 +786,19 @@ def run_subgoal(agent, flags, episode, annotation, index, parse="language"):
     check = subgoals.SubgoalCheck(episode, index)
     sentences = list(annotation.get("high_descs", []))
     memory = agent.start("", [], [])
-    memory = agent.witness(ep.agent_view(env.event, flags["gt_seg"]), memory, "")
+    view, held = observe(env, flags, 0), ""
+    check_observation(view, flags)
+    memory = agent.witness(view, memory, "")
     for a in subgoals.expert_prefix(episode, index):
-        env.step(dict(a["api_action"]))
-        held = ep.instance_type(env.house.held) if env.house.held else ""
-        memory = agent.witness(observe(env, flags, len(env.failed)), memory, a["api_action"]["action"], held)
+        api = a["api_action"]
+        seen = seen_type(agent, view, env.event, env.scene_ids(api).get("objectId", "")) \
+            if api["action"] == "PickupObject" else ""
+        env.step(dict(api))
+        if env.event.metadata["lastActionSuccess"]:
+            held = seen if api["action"] == "PickupObject" else "" if api["action"] == "PutObject" else held
+        view = observe(env, flags, len(env.failed))
+        check_observation(view, flags)
+        memory = agent.witness(view, memory, api["action"], held)
     if parse == "expert":
         mine = [expert_behaviours(episode, sorted({o["objectType"] for o in env.house.objects}), sentences)[
             sum(1 for j in range(index) if subgoals.discrete(episode, j)[0] != "NoOp")]]
@@ -753,6 +811,7 @@ def run_subgoal(agent, flags, episode, annotation, index, parse="language"):
     done = check.satisfied(env) and check.kind != "GotoLocation"
     while not done and not env.done:
         failed_before = len(env.failed)
+        check_observation(view, flags)
         action, memory = agent.act(view, memory)
         if action == "Stop":
             break
@@ -763,10 +822,29 @@ def run_subgoal(agent, flags, episode, annotation, index, parse="language"):
             "agent_steps": env.steps}
 
 
+def seen_type(agent, view, event, object_id):
+    """The type the row's own segmentation gives the object the expert is about to pick up: the label at
+    the pixel of its drawn mask nearest the mask's centre (the agent is told what it holds as it would
+    see it, never the house's type). '' when the object is not in the frame or the pixel is unlabelled."""
+    import numpy as np
+    colour = next((c for c, name in event.color_to_object_id.items() if name == object_id), None)
+    if colour is None:
+        return ""
+    rows, cols = np.nonzero((event.instance_segmentation_frame == np.asarray(colour)).all(-1))
+    if not len(rows):
+        return ""
+    k = int(np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2))
+    if "instances" in view:
+        instances, types = view["instances"], view["instance_types"]
+    else:
+        instances, types = agent.segmenter(view["rgb"], view["depth"])
+    return types.get(int(np.asarray(instances)[rows[k], cols[k]]), "")
+
+
 def run_subgoals(pairs, row, spec, log=sys.stdout):
     """Table 2: every evaluable sub-goal of every pair, with the row's agent."""
     from house import subgoals
-    agent, _, flags = load_agent(row, spec["parse"], spec.get("lang_ckpt"), spec.get("graph"))
+    agent, flags = load_agent(row, spec["parse"], spec.get("lang_ckpt"), spec.get("graph"), spec.get("checkpoints"))
     records = []
     try:
         for episode, a in pairs:
@@ -774,6 +852,8 @@ def run_subgoals(pairs, row, spec, log=sys.stdout):
             for index in subgoals.evaluable(episode):
                 try:
                     record = run_subgoal(agent, flags, episode, annotation, index, spec["parse"])
+                except BoundaryError:
+                    raise
                 except Exception as err:   # logged and counted as a failure
                     record = {"task_id": episode.task_id, "subgoal": subgoals.discrete(episode, index)[0],
                               "index": index, "success": False, "agent_steps": 0,
@@ -844,9 +924,7 @@ def agent_records(pairs, row, spec, figures=None, log=sys.stdout):
     lang_ckpt, graph (load_agent's arguments)."""
     from house import episode as ep
     parse = spec["parse"]
-    agent, notes, flags = load_agent(row, parse, spec.get("lang_ckpt"), spec.get("graph"))
-    for note in notes:
-        print(f"  [{row}] {note}", file=log, flush=True)
+    agent, flags = load_agent(row, parse, spec.get("lang_ckpt"), spec.get("graph"), spec.get("checkpoints"))
     records, t0 = [], time.perf_counter()
     try:
         for n, (episode, a) in enumerate(pairs):
@@ -859,6 +937,8 @@ def agent_records(pairs, row, spec, figures=None, log=sys.stdout):
                     max_steps=spec.get("max_steps"))
                 if figures:
                     draw_episode(Path(figures), f"{row}_{episode.task_id}_{a}", env, memory, path, record)
+            except BoundaryError:
+                raise
             except Exception as err:   # one broken episode must not stop the evaluation
                 total = 1
                 try:
@@ -1428,10 +1508,10 @@ def add_language_only_flags(p) -> None:
     g.add_argument("--episodes", type=Path, metavar="PATH",
                    help="ALFRED trajectories (.jsonl[.gz] or json_2.1.0 directory), "
                         "e.g. ../shared/data/alfred/valid_seen.jsonl.gz")
-    g.add_argument("--lang-ckpt", type=Path, default=ROOT / "checkpoints" / "lang.pt",
-                   help="language checkpoint (default: %(default)s)")
-    g.add_argument("--graph", type=Path, default=ROOT / "checkpoints" / "graph.json",
-                   help="knowledge graph and name table written by `python train.py graph` (default: %(default)s)")
+    g.add_argument("--lang-ckpt", type=Path, help="language checkpoint (default: CHECKPOINTS/lang.pt)")
+    g.add_argument("--graph", type=Path,
+                   help="knowledge graph and name table written by `python train.py graph` "
+                        "(default: CHECKPOINTS/graph.json)")
     g.add_argument("--no-graph", action="store_true", help="hand-written names only, no mined tables")
     g.add_argument("--raw", action="store_true", help="parse the sentences as written (no normalisation)")
 
@@ -1487,7 +1567,8 @@ def expert_exit_code(m: dict) -> int:
     return 0
 
 
-def one_instruction(scene_name, instruction, seed=0, gif=None, lang_ckpt=None, graph=None, max_steps=300):
+def one_instruction(scene_name, instruction, seed=0, gif=None, lang_ckpt=None, graph=None, max_steps=300,
+                    checkpoints=None):
     """Run the agent on one instruction in one room from a random start: prints the parse, the
     behaviours and every action with its result; with `gif`, writes the episode's frames."""
     import random
@@ -1508,9 +1589,7 @@ def one_instruction(scene_name, instruction, seed=0, gif=None, lang_ckpt=None, g
                                         "y": sc.AGENT_Y, "z": cell[1] * sc.GRID}},
               "plan": {"high_pddl": [], "low_actions": []}, "turk_annotations": {"anns": []}}
     episode = alfred.episode_from_record(record, "one instruction")
-    agent, notes, flags = load_agent("MoViLan", "language", lang_ckpt, graph)
-    for note in notes:
-        print(note)
+    agent, flags = load_agent("MoViLan", "language", lang_ckpt, graph, checkpoints)
     import planner
     model, tokenizer = agent.language
     for sentence, parse in zip([instruction], planner.parse_sentences(model, tokenizer, [instruction])):
@@ -1578,8 +1657,11 @@ def agent_main(p, args):
         about = {"split": split, "seed": seed,
                  "data_description": f"generated instructions, built-in house, split {split}, seed {seed}"}
     about.update(sample=args.sample, paper_description=PAPER_DESCRIPTION)
-    spec = {"parse": args.parse, "lang_ckpt": args.lang_ckpt, "graph": None if args.no_graph else args.graph,
-            "max_steps": args.max_steps}
+    spec = {"parse": args.parse, "lang_ckpt": args.lang_ckpt, "graph": False if args.no_graph else args.graph,
+            "max_steps": args.max_steps, "checkpoints": args.checkpoints}
+    missing = missing_checkpoints(rows, spec)
+    if missing:
+        raise UsageError(missing[0])
     sample_seed = (args.seed or 0) if args.episodes is not None else 0
     result = eval_agent(episodes, data, rows, spec, args.workers, args.shard, args.sample, sample_seed,
                         subgoals=args.subgoals, figures=args.figures, first_annotation=args.episodes is None)
@@ -1821,6 +1903,9 @@ def main() -> int:
                         "Ctrl-C it says \"partial\": true), replaying only the episodes it has not "
                         "finished; writes to --out, default this file")
     p.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--checkpoints", type=Path, default=CHECKPOINTS, metavar="DIR",
+                   help="the agent's checkpoints (lang.pt, graph.json, gcn.pt, seg.pt, lingunet.pt); a row that "
+                        "needs one that is missing stops with the command that makes it (default: %(default)s)")
     add_debug_flag(p)
     add_language_only_flags(p)
     add_agent_flags(p)
@@ -1831,6 +1916,8 @@ def main() -> int:
         args.out = args.out or args.resume
     if args.out:
         check_output_path(args.out)
+    args.lang_ckpt = args.lang_ckpt or args.checkpoints / "lang.pt"
+    args.graph = args.graph or args.checkpoints / "graph.json"
     agent_job = not (args.expert is not None or args.slots is not None or args.mapping or args.perception
                      or args.grounding or args.language_only or args.disambiguation is not None)
     if args.split == "train" and args.slots is None:
@@ -1908,7 +1995,7 @@ def main() -> int:
             p.error("one instruction needs both --scene and --instruction")
         try:
             return one_instruction(args.scene, args.instruction, args.seed, args.gif, args.lang_ckpt,
-                                   None if args.no_graph else args.graph, args.max_steps or 300)
+                                   False if args.no_graph else args.graph, args.max_steps or 300, args.checkpoints)
         except (FileNotFoundError, ValueError) as e:
             print(f"eval.py: {e}", file=sys.stderr)
             return 2

@@ -655,11 +655,12 @@ class GroundingModel(NamedTuple):
 def load_grounding(path, backbone=None, segmenter=DEFAULT_SEGMENTER):
     """LingUNet from `python train.py lingunet`'s checkpoint, on the pip package's backbone; when it
     reads the segmentation's classes, also the U-Net of `segmenter` (a path or a loaded model), whose
-    classes must be the ones LingUNet was trained with."""
+    classes must be the ones LingUNet was trained with. `segmenter=None`: the class map is always
+    painted from instances the caller hands over (the agent's, or the + GTSeg ground truth)."""
     if backbone is None:
         backbone = models.load_efficientnet_lite0(models.EfficientNetLite0()).eval()
     lingunet = models.load_lingunet(path)
-    if not lingunet.cfg.classes:
+    if not lingunet.cfg.classes or segmenter is None:
         return GroundingModel(backbone, lingunet)
     if not isinstance(segmenter, torch.nn.Module):
         segmenter = models.load_segmentation_unet(segmenter)
@@ -1638,8 +1639,8 @@ class MoViLan:
         labelled = [(w, s) for s in models.GROUNDING_SLOTS for w in words.get(s, [])]
         ids = {f[1] for f in fits}
         instances = np.asarray(view["instances"])
-        seg = self.grounding.segmenter
-        classes = None if seg is None else instance_classes(instances, view["instance_types"], seg.cfg.classes)
+        names = self.grounding.lingunet.cfg.classes   # the U-Net's classes, checked equal at load
+        classes = instance_classes(instances, view["instance_types"], names) if names else None
         chosen = ground(self.grounding, np.asarray(view["rgb"]), labelled, np.where(np.isin(instances, list(ids)),
                         instances, 0), {k: kind for k in ids}, [kind], classes=classes)
         mem.log.append((mem.steps, mem.index, f"grounding: {len(fits)} {kind}s in reach, the words pick {chosen}"))

@@ -3,8 +3,11 @@ of the 7 task types, the metrics of `eval_task.py`, and `EpisodeEnv`, the wrappe
 the agent act through (with `agent_view`, what the agent may see of an Event).
 """
 import collections
+import collections.abc
+import copy
 import re
 import sys
+import types
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -186,16 +189,54 @@ def summarize(records):
 # ---------------------------------------------------------------------------------------------
 # What the agent may see of an Event (DESIGN.md "What the agent may see"): ALFRED's evaluation loop
 # hands its model the frame only; here RGB, depth, lastActionSuccess and a failure reason with every
-# objectId and coordinate removed, plus, for the +GTSeg ablation, anonymous instances with their types.
+# objectId, instance name and number removed, plus, for the +GTSeg ablation, anonymous instances with
+# their types.
 OBJECT_ID = re.compile(r"[A-Za-z]+(?:\|[-+]?\d+(?:\.\d+)?){3}(?:\|[A-Za-z]+_\d+)?")
-NUMBERS = re.compile(r"[\[(]?[-+]?\d+(?:\.\d+)?(?:\s*,\s*[-+]?\d+(?:\.\d+)?)*[\])]?")
+INSTANCE_NAME = re.compile(r"\b[A-Za-z]+_\w+")
+"""THOR's object names: the type, an underscore and a suffix ('CounterTop_bafd4140', 'Mug_2')."""
+NOT_TEXT = re.compile(r"[^A-Za-z !?'.,:-]")
+"""What a failure reason may not contain once names are gone: digits, ids' bars, brackets, underscores."""
 
 
 def failure_reason(message):
-    """A failure message the agent may read: objectIds become 'the object', numbers (positions,
-    angles, ranges) are dropped. 'Mug|+01.00|+00.90|-01.00 is not visible' -> 'the object is not visible'."""
-    text = NUMBERS.sub("", OBJECT_ID.sub("the object", message or ""))
-    return re.sub(r"\s+", " ", text).strip()
+    """A failure message the agent may read: objectIds and instance names become 'the object', numbers
+    (positions, angles, ranges) and every other character outside plain words are dropped.
+    'Mug|+01.00|+00.90|-01.00 is not visible' -> 'the object is not visible';
+    'CounterTop_bafd4140 is blocking Agent 0 from moving 0' -> 'the object is blocking Agent from moving'."""
+    text = INSTANCE_NAME.sub("the object", OBJECT_ID.sub("the object", message or ""))
+    return re.sub(r"\s+", " ", NOT_TEXT.sub(" ", text)).strip()
+
+
+class Observation(collections.abc.Mapping):
+    """What the agent is handed after a step: a read-only mapping with a fixed key set (eval.py's
+    `observe` decides the keys of each ablation row). It cannot be written to, and every copy of it
+    (`copy.copy`, `dict(obs)`) holds exactly the same keys."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items):
+        object.__setattr__(self, "_items", types.MappingProxyType(dict(items)))
+
+    def __getitem__(self, key):
+        return self._items[key]
+
+    def __iter__(self):
+        return iter(self._items)
+
+    def __len__(self):
+        return len(self._items)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("an Observation is read-only")
+
+    def __copy__(self):
+        return self   # nothing in it can change
+
+    def __deepcopy__(self, memo):
+        return Observation(copy.deepcopy(dict(self._items), memo))
+
+    def __repr__(self):
+        return f"Observation({sorted(self._items)})"
 
 
 def instance_type(name):

@@ -69,7 +69,7 @@ def test_the_agent_reads_only_what_it_may_see(episode):
 
 
 def test_an_episode_succeeds_with_the_ground_truth_stand_ins(episode):
-    agent, _, flags = E.load_agent("MoViLan + PerfectMap", "expert")
+    agent, flags = E.load_agent("MoViLan + PerfectMap", "expert")
     flags["gt_seg"] = True
     record, memory, env = E.run_episode(agent, flags, episode, episode.annotations[0], "expert", max_steps=300)
     assert record["success"], memory.log
@@ -84,7 +84,7 @@ def test_each_task_type_succeeds_with_the_ground_truth_stand_ins(record):
     """A whole episode of each of ALFRED's 7 task types, expert parse, + GTSeg + PerfectMap (a regression
     test of the behaviours and the planner: these episodes were solved when the test was written)."""
     episode = alfred.episode_from_record(record, "test")
-    agent, _, flags = E.load_agent("MoViLan + GTSeg + PerfectMap", "expert")
+    agent, flags = E.load_agent("MoViLan + GTSeg + PerfectMap", "expert")
     record, memory, env = E.run_episode(agent, flags, episode, episode.annotations[0], "expert", max_steps=400)
     assert record["success"], [m for _, _, m in memory.log]
     assert record["gc_satisfied"] == record["gc_total"] and env.failures < 10
@@ -106,13 +106,13 @@ def run_eval(*args, tmp_path):
 
 
 def test_eval_writes_json_and_shards_merge_to_the_whole(tmp_path):
-    common = ["--n", "2", "--rows", "MoViLan + GTSeg", "--parse", "expert", "--max-steps", "25"]
+    common = ["--n", "7", "--rows", "MoViLan + GTSeg", "--parse", "expert", "--max-steps", "30"]
     run_eval(*common, "--out", str(tmp_path / "all.json"), tmp_path=tmp_path)
     whole = json.loads((tmp_path / "all.json").read_text())
     for key in ("success_rate", "goal_condition_rate", "plw_success_rate", "plw_goal_condition_rate", "episodes",
                 "per_type", "subgoals", "ablations", "failures", "records"):
         assert key in whole
-    assert whole["episodes"] == 2 and 0 <= whole["success_rate"] <= 1
+    assert whole["episodes"] == 7 and 0 <= whole["success_rate"] <= 1
     for k in (0, 1):
         run_eval(*common, "--shard", f"{k}/2", "--out", str(tmp_path / f"s{k}.json"), tmp_path=tmp_path)
     run_eval("--merge", str(tmp_path / "s0.json"), str(tmp_path / "s1.json"), "--out", str(tmp_path / "m.json"),

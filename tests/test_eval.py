@@ -18,10 +18,10 @@ def run(*args, timeout=300):
 def test_default_job_runs_with_no_data(tmp_path):
     out = tmp_path / "default.json"
     parse = [] if (ROOT / "checkpoints" / "lang.pt").exists() else ["--parse", "expert"]
-    p = run("eval.py", "--n", "3", "--rows", "MoViLan", "--max-steps", "30", *parse, "--out", str(out))
+    p = run("eval.py", "--n", "7", "--rows", "MoViLan", "--max-steps", "30", *parse, "--out", str(out))
     assert p.returncode == 0, p.stderr
     m = json.loads(out.read_text())
-    assert m["episodes"] == 3 and 0.0 <= m["success_rate"] <= 1.0
+    assert m["episodes"] == 7 and 0.0 <= m["success_rate"] <= 1.0
     assert "Table 1" in p.stdout
 
 
