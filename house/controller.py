@@ -155,19 +155,24 @@ def unity_missing():
     return ""
 
 
-def open_backend(backend, width, height, camera=ALFRED_CAMERA):
+def open_backend(backend, width, height, camera=ALFRED_CAMERA, look="plain"):
     """(controller, hints) for an ALFRED evaluation: 'inprocess' -> (None, True), EpisodeEnv builds a
     sim.House; 'fifo' -> the built-in house behind the real Controller; 'unity' -> Unity AI2-THOR
     (ai2thor 5.0's own build, which needs a GPU and an X server). Both Controllers get ALFRED's camera;
     the house also takes ALFRED's camera height (`cameraY`, which THOR 5.0's Initialize lacks).
-    `hints`: whether SetObjectPoses may carry the house's receptacle and id hints."""
+    `hints`: whether SetObjectPoses may carry the house's receptacle and id hints. `look` ("plain" or
+    "varied") goes to the built-in house as an Initialize key; Unity THOR has its own look (its
+    RandomizeMaterials and RandomizeLighting vary it), so only "plain" is passed on to it."""
     if backend == "inprocess":
         return None, True
     settings = dict(scene="FloorPlan1", width=width, height=height, fieldOfView=camera.fov, gridSize=camera.grid,
                     visibilityDistance=camera.visibility_distance, renderDepthImage=True, renderInstanceSegmentation=True)
     if backend == "fifo":
-        return house_controller(cameraY=camera.camera_height, **settings), True
+        return house_controller(cameraY=camera.camera_height, look=look, **settings), True
     if backend == "unity":
+        if look != "plain":
+            raise SystemExit("--look varied is the built-in house's look; Unity AI2-THOR varies its own "
+                             "(RandomizeMaterials, RandomizeLighting)")
         missing = unity_missing()
         if missing:
             raise SystemExit(f"--backend unity: {missing}. On a machine with a GPU and an X server: pip install "

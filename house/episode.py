@@ -145,7 +145,7 @@ def episode_over(steps, failures):
 def episode_record(episode, satisfied, total, agent_steps):
     """One evaluated episode, the fields eval_task.py logs (T = agent_steps, L* = expert_length)."""
     return {"task_id": episode.task_id, "task_type": episode.task_type, "path": episode.path,
-            "success": task_success(satisfied, total), "gc_satisfied": int(satisfied),
+            "scene": episode.floor_plan, "success": task_success(satisfied, total), "gc_satisfied": int(satisfied),
             "gc_total": int(total), "expert_len": episode.expert_length,
             "agent_steps": int(agent_steps)}
 
@@ -319,13 +319,15 @@ class EpisodeEnv:
     The scene is restored with THOR's own actions as ALFRED's env/thor_env.py does (reset, SetObjectToggles,
     SetStateOfAllObjects, SetObjectPoses, then the episode's TeleportFull); `hints` adds the built-in
     house's receptacle and id hints to SetObjectPoses (False for Unity, which is sent THOR's plain action).
-    `house` is the in-process sim.House (None behind a Controller)."""
+    `house` is the in-process sim.House (None behind a Controller); `look` its look ("plain" or "varied";
+    a Controller's look is set by its own Initialize)."""
 
-    def __init__(self, episode, width=None, height=None, camera=ALFRED_CAMERA, controller=None, hints=True):
+    def __init__(self, episode, width=None, height=None, camera=ALFRED_CAMERA, controller=None, hints=True,
+                 look="plain"):
         self.episode, self.camera = episode, camera
         if controller is None:  # a new House starts reset to its room
             self.house = controller = sim.House(episode.floor_plan, width or camera.width, height or camera.height,
-                                                camera.fov, camera_height=camera.camera_height)
+                                                camera.fov, camera_height=camera.camera_height, look=look)
         else:
             self.house = None
             controller.reset(episode.floor_plan)
@@ -447,13 +449,13 @@ def failure_cause(action, message):
     return f"{action}: {' '.join(words)}"
 
 
-def replay_one(episode, width=None, height=None, controller=None, hints=True):
+def replay_one(episode, width=None, height=None, controller=None, hints=True, look="plain"):
     """Replay one episode's plan.low_actions through EpisodeEnv (on `controller` when given, see
     EpisodeEnv). Its record says where the episode was read ('source') and, as 'failure', the cause of
     the first failed action (or 'goal conditions not met (type)'; None on success). An episode the house
     cannot restore raises ValueError or KeyError; one whose start pose it refuses is a failed episode."""
     try:
-        env = EpisodeEnv(episode, width, height, controller=controller, hints=hints)
+        env = EpisodeEnv(episode, width, height, controller=controller, hints=hints, look=look)
     except BadRecord as err:     # the house cannot start the episode: a failed episode
         record = episode_record(episode, 0, goal_total(episode), 0)
         return {**record, "source": episode.source,
@@ -468,7 +470,7 @@ def replay_one(episode, width=None, height=None, controller=None, hints=True):
     return {**record, "source": episode.source, "failure": failure}
 
 
-def replay_expert(episodes, width=None, height=None, log=sys.stderr, backend="inprocess"):
+def replay_expert(episodes, width=None, height=None, log=sys.stderr, backend="inprocess", look="plain"):
     """Replay each episode's plan.low_actions through EpisodeEnv (replay_one) on `backend` ('inprocess',
     'fifo': the built-in house behind the real Controller, 'unity': Unity AI2-THOR;
     house.controller.open_backend). Returns (records, failures, skipped): failures counts the cause of the
@@ -477,19 +479,20 @@ def replay_expert(episodes, width=None, height=None, log=sys.stderr, backend="in
     controller, hints = None, True
     if backend != "inprocess":
         from house.controller import open_backend
-        controller, hints = open_backend(backend, width or ALFRED_CAMERA.width, height or ALFRED_CAMERA.height)
+        controller, hints = open_backend(backend, width or ALFRED_CAMERA.width, height or ALFRED_CAMERA.height,
+                                         look=look)
     try:
-        return _replay(episodes, width, height, log, controller, hints)
+        return _replay(episodes, width, height, log, controller, hints, look)
     finally:
         if controller is not None:
             controller.stop()
 
 
-def _replay(episodes, width, height, log, controller, hints):
+def _replay(episodes, width, height, log, controller, hints, look="plain"):
     records, failures, skipped = [], collections.Counter(), []
     for n, episode in enumerate(episodes):
         try:
-            record = replay_one(episode, width, height, controller, hints)
+            record = replay_one(episode, width, height, controller, hints, look)
         except (ValueError, KeyError) as err:
             skipped.append(f"{episode.source}: {err}; skipped")
             print(skipped[-1], file=log)

@@ -229,9 +229,15 @@ def render(scene, eye, rotation, horizon, camera, window=None):
     small = np.nonzero(~large)[0]
     if len(small):
         _draw_small(f, sel[small], small, rects[small], t_plane[small], eye32, d, inv, depth, drawn)
+    codes, ids = f["code"][sel], f["id"][sel]
+    shapes = getattr(scene, "shapes", None)  # the varied look's curved shapes (varied.py); plain has none
+    if shapes is not None and len(shapes["id"]):
+        _draw_shapes(shapes, len(sel), eye, rotation, horizon, camera, (top, left), d, depth, drawn)
+        codes = np.concatenate([codes, np.full(len(shapes["id"]), CURVED, np.int8)])
+        ids = np.concatenate([ids, shapes["id"]])
     # Per-face tables with one more entry, which drawn == -1 (a plane) picks: its face code is 6.
-    face = np.append(f["code"][sel], np.int8(6))[drawn]
-    index = np.where(drawn >= 0, np.append(f["id"][sel], np.int32(0))[drawn], index)
+    face = np.append(codes, np.int8(6))[drawn]
+    index = np.where(drawn >= 0, np.append(ids, np.int32(0))[drawn], index)
     return depth, index, face
 
 
@@ -264,10 +270,17 @@ def _draw_small(f, ks, ns, rects, t_plane, eye32, d, inv, depth, drawn):
     flat = depth.reshape(-1)
     hit = ((t > NEAR) & (t <= flat[pix]) & (pb >= spread(bounds[:, 0, 0])) & (pb <= spread(bounds[:, 0, 1]))
            & (pc >= spread(bounds[:, 1, 0])) & (pc <= spread(bounds[:, 1, 1])))
-    pix = pix[hit]
+    keep_nearest(pix[hit], t[hit], spread(ns.astype(np.int32))[hit], depth, drawn)
+
+
+def keep_nearest(pix, t, n, depth, drawn):
+    """Pixel tests `pix` (flat pixel numbers) that hit at depth `t` the face or shape numbered `n`: where a
+    test beats what `depth` and `drawn` hold (smaller depth, then smaller number), it is drawn."""
     if not len(pix):
         return
-    key = (t[hit].view(np.int32).astype(np.int64) << 32) | (spread(ns.astype(np.int32))[hit] + 1)
+    hw = depth.size
+    flat = depth.reshape(-1)
+    key = (t.view(np.int32).astype(np.int64) << 32) | (n + 1)
     best = np.full(hw, np.iinfo(np.int64).max, dtype=np.int64)
     np.minimum.at(best, pix, key)
     touched = np.flatnonzero(best != np.iinfo(np.int64).max)
@@ -277,6 +290,58 @@ def _draw_small(f, ks, ns, rects, t_plane, eye32, d, inv, depth, drawn):
     win = (new_t < old_t) | ((new_t == old_t) & (new_n < old_n))
     flat[touched[win]] = new_t[win]
     drawn.reshape(-1)[touched[win]] = new_n[win]
+
+
+# ---------------------------------------------------------------------------------------------
+# Curved shapes (the varied look): a vertical cylinder or an ellipsoid filling an axis-aligned box,
+# ray-cast on the pixels of the box's screen rectangle and kept where nearer than the faces drawn.
+CYLINDER, ELLIPSOID = 1, 2
+CURVED = 7  # the face code of a pixel on a curved shape (6 face directions, 6 the floor and ceiling planes)
+
+
+def shape_hits(kind, o, dn):
+    """Ray parameter t of the first hit of rays `dn` (3, P) from `o` (3, P), both in the shape's unit
+    coordinates (box centre at 0, half sizes 1), on a unit cylinder (axis y) or sphere; inf for a miss."""
+    inf = np.float32(np.inf)
+    sphere = kind == ELLIPSOID
+    a = np.where(sphere, (dn * dn).sum(0), dn[0] * dn[0] + dn[2] * dn[2])
+    b = np.where(sphere, (o * dn).sum(0), o[0] * dn[0] + o[2] * dn[2])
+    c = np.where(sphere, (o * o).sum(0), o[0] * o[0] + o[2] * o[2]) - 1
+    disc = b * b - a * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (-b - np.sqrt(np.maximum(disc, 0))) / a
+        side = (disc >= 0) & (c > 0) & (sphere | (np.abs(o[1] + t * dn[1]) <= 1))
+        t = np.where(side, t, inf)
+        cap = np.where(o[1] > 0, 1, -1)                                # the cap facing the camera
+        t_cap = (cap - o[1]) / dn[1]
+        on_cap = ((o[0] + t_cap * dn[0]) ** 2 + (o[2] + t_cap * dn[2]) ** 2 <= 1) & (np.abs(o[1]) > 1) & (t_cap > 0) & ~sphere
+    return np.where(on_cap & (t_cap < t), t_cap, t)
+
+
+def _draw_shapes(shapes, first, eye, rotation, horizon, camera, origin, d, depth, drawn):
+    """Ray-cast every shape on its screen rectangle (the rectangles of its box's faces) into `depth` and
+    `drawn`, numbered from `first` on. `origin`: the frame's row and column of depth[0, 0] (a window)."""
+    h, w = depth.shape
+    _, focal = camera_rays(camera.width, camera.height, camera.fov)
+    rects = face_rects(shapes["corners"], eye, camera_axes(rotation, horizon), camera.width, camera.height, focal)
+    rects = rects.reshape(-1, 6, 4)
+    rects = np.stack([rects[..., 0].min(1), rects[..., 1].max(1), rects[..., 2].min(1), rects[..., 3].max(1)], 1)
+    rects = np.concatenate([np.clip(rects[:, :2] - origin[0], 0, h), np.clip(rects[:, 2:] - origin[1], 0, w)], 1)
+    around = ((eye > shapes["lo"]) & (eye < shapes["hi"])).all(1)   # as a box the camera stands in: not drawn
+    rows, cols = rects[:, 1] - rects[:, 0], rects[:, 3] - rects[:, 2]
+    todo = np.nonzero((rows > 0) & (cols > 0) & ~around)[0]
+    if not len(todo):
+        return
+    sizes = rows[todo] * cols[todo]
+    owner = np.repeat(todo, sizes)                                     # the shape of every pixel test
+    k = np.arange(len(owner)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    pix = (rects[owner, 0] + k // cols[owner]) * w + rects[owner, 2] + k % cols[owner]
+    centre, half = (shapes["lo"] + shapes["hi"]) / 2, (shapes["hi"] - shapes["lo"]) / 2
+    o = ((eye - centre) / half)[owner].T.astype(np.float32)           # (3, P) the eye in unit coordinates
+    dn = d.reshape(3, -1)[:, pix] / half[owner].T.astype(np.float32)
+    t = shape_hits(shapes["kind"][owner], o, dn).astype(np.float32)
+    hit = (t > NEAR) & (t <= depth.reshape(-1)[pix])
+    keep_nearest(pix[hit], t[hit], (first + owner[hit]).astype(np.int32), depth, drawn)
 
 
 def shade(scene, index, face):

@@ -22,9 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+from house import materials, varied
 from house.alfred import set_object_poses, set_object_toggles, set_state_of_all_objects
 from house.cli import add_debug_flag, atomic_write, check_output_path, cli_errors, positive_int
-from house.config import ALFRED_CAMERA
+from house.config import ALFRED_CAMERA, room_number
+from house.materials import LookConfig, MaterialDraw
 from house.renderer import FAR, NEAR, Camera, box_faces, camera_axes, camera_rays, face_rects, render, shade, visibility_depth
 from house.scene import (AGENT_Y, CLOSING_TYPES, GRID, HORIZON_RANGE, ROTATE_STEP, VISIBILITY_DISTANCE,
                          SceneGeometry, aabb, attach, carry, contents, detach, fits, nearest_of_type,
@@ -62,6 +64,9 @@ ARGUMENTS = {
     "SetObjectPoses": {"objectPoses", "placeStationary", "receptacleHints", "planObjectIds"},
     "SetObjectToggles": {"objectToggles"}, "SetStateOfAllObjects": {"StateChange", "forceAction"},
     "Initialize": None, "ChangeResolution": {"x", "y"},
+    "RandomizeMaterials": {"useTrainMaterials", "useValMaterials", "useTestMaterials", "inRoomTypes"},
+    "RandomizeLighting": {"brightness", "randomizeColor", "hue", "saturation", "synchronized"},
+    "ResetMaterials": set(), "ResetLighting": set(),
 }
 
 
@@ -125,10 +130,15 @@ class House:
     Defaults are THOR 5.0's (90 degree field of view, the standing camera 0.675 m above the agent,
     30 degree look steps, 90 degree turns); ALFRED's settings are passed explicitly by its episode
     wrapper (house/episode.py, house/config.py). The in-process house renders depth and instances
-    unless told not to; over the Controller, THOR's Initialize flags decide."""
+    unless told not to; over the Controller, THOR's Initialize flags decide.
+
+    `look`: "plain" (one colour per type, boxes) or "varied" (materials, textures, light and shapes:
+    varied.py, with `look_config`'s settings); Initialize may switch it with its `look` key."""
 
     def __init__(self, scene="FloorPlan1", width=300, height=300, fov=THOR_FOV, objects=None,
-                 render_depth=True, render_instance=True, receptacle_objects=None, camera_height=THOR_CAMERA_HEIGHT):
+                 render_depth=True, render_instance=True, receptacle_objects=None, camera_height=THOR_CAMERA_HEIGHT,
+                 look="plain", look_config=LookConfig()):
+        self.look, self.look_config = materials.check_look(look), look_config
         self.camera = Camera(width, height, fov)
         # Which object types each receptacle type accepts ({receptacle type: types}); None (the default,
         # and what the episode wrapper uses) lets any receptacle take any pickupable object that fits, as
@@ -146,6 +156,8 @@ class House:
             "CloseObject": self.open_close, "ToggleObjectOn": self.toggle, "ToggleObjectOff": self.toggle,
             "SliceObject": self.slice, "SetObjectPoses": self.set_object_poses,
             "SetObjectToggles": self.set_object_toggles, "SetStateOfAllObjects": self.set_state_of_all_objects,
+            "RandomizeMaterials": self.randomize_materials, "RandomizeLighting": self.randomize_lighting,
+            "ResetMaterials": self.reset_materials, "ResetLighting": self.reset_lighting,
         }
         self.reset(scene, objects)
 
@@ -158,7 +170,8 @@ class House:
         self.objects = scene_objects(self.scene_name) if objects is None else objects
         self.reachable = reachable_positions(self.scene_name)
         self.reachable_cells = {(int(round(x / GRID)), int(round(z / GRID))) for x, z in self.reachable}
-        self.geometry = SceneGeometry(self.objects, self.reachable, self.scene_name)
+        self.restore_look()
+        self.geometry = self.new_geometry()
         start = self.reachable[np.argmin(((self.reachable - self.reachable.mean(0)) ** 2).sum(1))]
         self.position = np.array([start[0], AGENT_Y, start[1]])
         self.rotation, self.horizon = 0.0, 0.0
@@ -395,7 +408,7 @@ class House:
                 o["receptacleObjectIds"] = [i for i in o["receptacleObjectIds"] if i != obj["objectId"]] + piece_ids
         obj["parentReceptacles"] = None
         self.objects.extend(pieces)
-        self.geometry = SceneGeometry(self.objects, self.reachable, self.scene_name)
+        self.geometry = self.new_geometry()
 
     # -- restoring a recorded scene (what ALFRED's env/thor_env.py restore_scene sends) -----------
     def set_object_poses(self, action):
@@ -408,7 +421,7 @@ class House:
         except ValueError as e:
             raise ActionError(str(e)) from None
         self.held, self.visible_ids = None, None
-        self.geometry = SceneGeometry(self.objects, self.reachable, self.scene_name)
+        self.geometry = self.new_geometry()
 
     def set_object_toggles(self, action):
         require(action, "objectToggles")
@@ -434,7 +447,73 @@ class House:
         self.camera = Camera(self.camera.width, self.camera.height, fov)
         self.render_depth = bool(action.get("renderDepthImage", self.render_depth))
         self.render_instance = bool(action.get("renderInstanceSegmentation", action.get("renderObjectImage", self.render_instance)))
+        look = action.get("look", self.look)
+        if look not in materials.LOOKS:
+            raise ActionError(f"look must be one of {', '.join(materials.LOOKS)}, got {look!r}", "InvalidArgument")
+        changed, self.look = look != self.look, look
+        restored = self.restore_look()   # THOR: Initialize and reset put the room's own materials and light back
+        if changed:
+            self.geometry = self.new_geometry()
+        elif restored and self.look == "varied":
+            self.geometry.wear(self.material_draw)
         return {"cameraNearPlane": NEAR, "cameraFarPlane": FAR}
+
+    # -- appearance (the varied look: house/materials.py, house/varied.py) -----------------------
+    def new_geometry(self):
+        """The drawn geometry of the current objects in the current look."""
+        if self.look == "plain":
+            return SceneGeometry(self.objects, self.reachable, self.scene_name)
+        return varied.VariedGeometry(self.objects, self.reachable, self.scene_name, self.material_draw, self.look_config)
+
+    def restore_look(self):
+        """The room's own material draw and light, and a fresh generator for THOR's randomizing actions
+        (so a sequence of them replays the same after every reset). True when anything was randomized."""
+        room, seed = room_number(self.scene_name), self.look_config.seed
+        own = MaterialDraw.own(room, seed), materials.room_light(room, self.look_config)
+        changed = getattr(self, "material_draw", None) != own[0] or getattr(self, "light", None) != own[1]
+        self.material_draw, self.light = own
+        self.look_rng = np.random.default_rng(materials.stable_key(seed, room, "randomize"))
+        return changed
+
+    def varied_only(self, name):
+        if self.look != "varied":
+            raise ActionError(f"{name}: the plain look has one colour per type and no light to change; "
+                              "Initialize with look='varied' first")
+
+    def randomize_materials(self, action):
+        """THOR's RandomizeMaterials: every object redraws its material from its palette, restricted to the
+        chosen sets (train: the training rooms' materials, val: the dev rooms', test: the unseen rooms')
+        and room types. Returns THOR's actionReturn."""
+        self.varied_only("RandomizeMaterials")
+        room = room_number(self.scene_name)
+        try:
+            sets, room_types, result = materials.materials_request(action, room)
+        except ValueError as e:
+            raise ActionError(str(e), "InvalidArgument") from None
+        redraw = int(self.look_rng.integers(1, 2 ** 31))
+        self.material_draw = MaterialDraw(self.look_config.seed, room, redraw, sets, room_types)
+        self.geometry.wear(self.material_draw)
+        return result
+
+    def randomize_lighting(self, action):
+        """THOR's RandomizeLighting: the room's lights (its key light and its ambient light) scaled and,
+        with randomizeColor, recoloured; always from the room's own light, as THOR scales the original."""
+        self.varied_only("RandomizeLighting")
+        try:
+            request = materials.lighting_request(action)
+        except ValueError as e:
+            raise ActionError(str(e), "InvalidArgument") from None
+        own = materials.room_light(room_number(self.scene_name), self.look_config)
+        self.light = materials.randomized_light(own, self.look_rng, **request)
+
+    def reset_materials(self, action):
+        self.varied_only("ResetMaterials")
+        self.material_draw = MaterialDraw.own(room_number(self.scene_name), self.look_config.seed)
+        self.geometry.wear(self.material_draw)
+
+    def reset_lighting(self, action):
+        self.varied_only("ResetLighting")
+        self.light = materials.room_light(room_number(self.scene_name), self.look_config)
 
     # -- stepping ------------------------------------------------------------------------------
     def apply(self, action):
@@ -491,6 +570,9 @@ class House:
     def frames(self):
         """depth (H, W) float32, entity index (H, W), RGB (H, W, 3) uint8 for the current pose."""
         depth, index, face = render(self.geometry, self.eye(), self.rotation, self.horizon, self.camera)
+        if self.look == "varied":
+            return depth, index, varied.shade(self.geometry, self.light, self.eye(), self.rotation, self.horizon,
+                                              self.camera, depth, index, face)
         return depth, index, shade(self.geometry, index, face)
 
     def metadata(self, index, depth):
@@ -627,12 +709,13 @@ OBJECT_DEFAULTS = {
 }
 
 
-def alfred_house(scene, objects=None, size=None, camera=ALFRED_CAMERA, **kwargs):
+def alfred_house(scene, objects=None, size=None, camera=ALFRED_CAMERA, look="plain", **kwargs):
     """A House with ALFRED's camera (house/config.py: 300x300, 60 degrees, camera 0.75 m up): what the
     episode wrapper, the generator and every training and evaluation job render with, whatever the
-    simulator's own (THOR 5.0) defaults are. `size` overrides the frame side (tests, smoke runs)."""
+    simulator's own (THOR 5.0) defaults are. `size` overrides the frame side (tests, smoke runs);
+    `look`: "plain" or "varied" (House)."""
     return House(scene, size or camera.width, size or camera.height, camera.fov, objects=objects,
-                 camera_height=camera.camera_height, **kwargs)
+                 camera_height=camera.camera_height, look=look, **kwargs)
 
 
 def xyz(v):
