@@ -277,7 +277,7 @@ def _resumed_records(previous: dict | None, settings: dict) -> list[dict]:
 
 
 def eval_expert(path: Path, sample: int = 0, seed: int = 0, size: int = 300, episodes=None,
-                resume: dict | None = None, backend: str = "inprocess") -> dict:
+                resume: dict | None = None, backend: str = "inprocess", look: str = "plain") -> dict:
     """Replay the expert plans of the episodes at `path` (ALFRED layout or .jsonl[.gz]), or of
     already loaded `episodes`, skipping those `resume` (a previous run's JSON) has finished.
     Ctrl-C / SIGTERM end the replay early: the figures of the finished episodes come back with
@@ -293,6 +293,8 @@ def eval_expert(path: Path, sample: int = 0, seed: int = 0, size: int = 300, epi
     if sample:
         episodes = alfred.fixed_sample(episodes, sample, seed)
     settings = {"data": data, "sample": sample, "seed": seed, "size": size}
+    if look != "plain":   # the house's look (--look); plain runs keep their JSON as it was
+        settings["look"] = look
     records = _resumed_records(resume, settings)
     done = {_episode_key(r) for r in records}
     todo = [e for e in episodes if _episode_key(e) not in done]
@@ -305,11 +307,11 @@ def eval_expert(path: Path, sample: int = 0, seed: int = 0, size: int = 300, epi
     controller, hints = None, True   # --backend fifo / unity: one Controller for the whole replay
     if backend != "inprocess":
         from house.controller import open_backend
-        controller, hints = open_backend(backend, size, size)
+        controller, hints = open_backend(backend, size, size, look=look)
     try:
         for n, ep in enumerate(todo):
             try:
-                record = episode.replay_one(ep, size, size, controller, hints)
+                record = episode.replay_one(ep, size, size, controller, hints, look=look)
             except (ValueError, KeyError) as err:   # the house cannot restore it
                 skipped.append(f"{ep.source}: {err}; skipped")
                 print(skipped[-1], file=sys.stderr)
@@ -1102,6 +1104,24 @@ def merge_results(paths):
     return agent_results(records, rows, parts[0]["data"], sum(p["seconds"] for p in parts), subs)
 
 
+def compare_results(a: dict, b: dict) -> list[str]:
+    """One line per (row, task id, annotation) record whose outcome or step count differs between two
+    agent results, or which only one of them holds."""
+    def index(m):
+        return {(r["row"], r["task_id"], r.get("annotation", 0)): r for r in m.get("records", [])}
+    left, right = index(a), index(b)
+    lines = []
+    for key in sorted(left.keys() | right.keys()):
+        x, y = left.get(key), right.get(key)
+        if x is None or y is None:
+            lines.append(f"{key[0]} {key[1]}#{key[2]}: only in {'the second' if x is None else 'the first'}")
+        elif (x["success"], x["agent_steps"]) != (y["success"], y["agent_steps"]):
+            lines.append(f"{key[0]} {key[1]}#{key[2]}: {'success' if x['success'] else 'failure'} in "
+                         f"{x['agent_steps']} steps -> {'success' if y['success'] else 'failure'} in "
+                         f"{y['agent_steps']} steps")
+    return lines
+
+
 def default_episodes(n_per_type=8, split="test", seed=None):
     """A generated benchmark of the agent (house/config.py AGENT_SPLITS): n_per_type episodes per task
     type in the split's rooms, at the split's seed unless another is given."""
@@ -1146,14 +1166,14 @@ class PerceptionFrame(NamedTuple):
 
 
 def perception_frames(split: str, n: int, seed: int, frames_per_layout: int = 6, size: int | None = None,
-                      aim_p: float = 0.0):
+                      aim_p: float = 0.0, look: str = "plain"):
     """Yield n PerceptionFrames from rooms(split): per layout a random room, the generator's
     random placement of the pickupable objects (tasks.placed_objects), then frames_per_layout
     random reachable positions, headings (0/90/180/270) and ALFRED horizons (-30..60 by 15).
     With probability aim_p (training only; 0 for the evaluation) a frame is aimed at a random
     pickupable object instead: from a reachable position 0.5-1.5 m away, the heading and horizon
     nearest to it (random poses mostly face walls and show few small objects).
-    Frames are ALFRED's (300x300, fov 60) unless `size` says otherwise (tests)."""
+    Frames are ALFRED's (300x300, fov 60) unless `size` says otherwise (tests), in the house's `look`."""
     import random
     import numpy as np
     scene, sim, tasks, camera, rooms = _house_modules()
@@ -1165,7 +1185,7 @@ def perception_frames(split: str, n: int, seed: int, frames_per_layout: int = 6,
     while made < n:
         room = numbers[rng.randrange(len(numbers))]
         _, objects = tasks.placed_objects(rng, room, cfg)
-        house = sim.alfred_house(f"FloorPlan{room}", objects=objects, size=size)
+        house = sim.alfred_house(f"FloorPlan{room}", objects=objects, size=size, look=look)
         types = [o["objectType"] for o in house.objects] + ["Floor", "Ceiling", "Wall"]
         small = [o["position"] for o in house.objects if o.get("pickupable")]
         for _ in range(min(frames_per_layout, n - made)):
@@ -1264,7 +1284,7 @@ def instance_recall(frame: PerceptionFrame, instances, instance_types, stuff=("F
 
 
 def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unseen",
-                    jitter: JitterConfig = JitterConfig(), exact_head: bool = False) -> dict:
+                    jitter: JitterConfig = JitterConfig(), exact_head: bool = False, look: str = "plain") -> dict:
     """The segmentation figures on n frames of rooms(split), plain and jittered; `exact_head`: the U-Net's
     head on every pixel instead of coarse to fine (SegmentationUNet.classify)."""
     import numpy as np
@@ -1285,7 +1305,7 @@ def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unsee
     t0 = time.perf_counter()
     print(f"perception: {n} frames from rooms('{split}') (seed {seed}), {ckpt}", flush=True)
     with torch.no_grad():
-        for i, frame in enumerate(perception_frames(split, n, seed)):
+        for i, frame in enumerate(perception_frames(split, n, seed, look=look)):
             labels = class_labels(frame, classes)
             for mode in ("plain", "jitter"):
                 rgb = frame.rgb if mode == "plain" else appearance_jitter(frame.rgb, frame.entity, rng, jitter)
@@ -1360,6 +1380,51 @@ def print_perception_report(m: dict) -> None:
         print(f"{name:10s} {100 * r['miou']:6.2f}% {100 * r['miou_small']:6.2f}% {100 * r['instance_recall']:12.2f}%")
     worst = sorted(s["per_class_iou"].items(), key=lambda kv: kv[1])[:8]
     print("lowest IoU: " + ", ".join(f"{name} {100 * v:.1f}" for name, v in worst))
+
+def eval_colour_lookup(split: str = "unseen", n: int = 240, seed: int = 0, look: str = "plain",
+                       n_train: int = 480) -> dict:
+    """How far colour alone names the type: a table from quantised RGB (5 bits a channel) to the type seen
+    most often with that colour in n_train frames of the training rooms, scored on n frames of
+    rooms(split). A colour the training frames never showed is read as the most frequent type there."""
+    import numpy as np
+    t0 = time.perf_counter()
+
+    def bins_and_types(frame, index):
+        q = frame.rgb.astype(np.int64) >> 3
+        codes = (q[..., 0] << 10) | (q[..., 1] << 5) | q[..., 2]
+        ids = np.array([index.setdefault(t, len(index)) for t in frame.entity_types], dtype=np.int64)
+        return codes.ravel(), ids[frame.entity].ravel()
+
+    index = {}   # type name -> id (fewer than 256 types)
+    counts = np.zeros((1 << 15) * 256, np.int64)   # (colour, type) pixel counts, flat
+    print(f"colour lookup: a table from {n_train} frames of rooms('training'), scored on {n} frames of "
+          f"rooms('{split}'), look {look}", flush=True)
+    for frame in perception_frames("training", n_train, seed, look=look):
+        codes, types = bins_and_types(frame, index)
+        pairs, pixels = np.unique(codes * 256 + types, return_counts=True)
+        counts[pairs] += pixels
+    counts = counts.reshape(1 << 15, 256)
+    table = counts.argmax(1)
+    table[counts.sum(1) == 0] = counts.sum(0).argmax()
+    conf = np.zeros((256, 256), np.int64)
+    for frame in perception_frames(split, n, seed + 1, look=look):
+        codes, types = bins_and_types(frame, index)
+        conf += np.bincount(types * 256 + table[codes], minlength=256 * 256).reshape(256, 256)
+    names = {i: t for t, i in index.items()}
+    inter, gt, pred = np.diag(conf), conf.sum(1), conf.sum(0)
+    present = np.nonzero(gt > 0)[0]
+    iou = {names[j]: float(inter[j] / (gt[j] + pred[j] - inter[j])) for j in present}
+    return {"colour_lookup": {"pixel_accuracy": float(inter.sum() / conf.sum()), "miou": float(np.mean(list(iou.values()))),
+                              "types": len(iou), "per_type_iou": dict(sorted(iou.items())), "split": split,
+                              "frames": n, "training_frames": n_train, "look": look, "seed": seed,
+                              "seconds": round(time.perf_counter() - t0, 1)}}
+
+
+def print_colour_lookup_report(m: dict) -> None:
+    c = m["colour_lookup"]
+    print(f"colour lookup ({c['look']} look): {c['training_frames']} training-room frames -> "
+          f"{c['frames']} frames of rooms('{c['split']}'): pixel accuracy {100 * c['pixel_accuracy']:.1f}%, "
+          f"mIoU {100 * c['miou']:.1f} over {c['types']} types")
 
 
 # ---------------------------------------------------------------------------------------
@@ -1482,6 +1547,30 @@ def language_metrics(rows, annotations, episodes_right, counts, parse_seconds, s
             "parse_seconds": round(parse_seconds, 1), "seconds": round(seconds, 1)}
 
 
+SLOT_DATA = ROOT.parent / "shared" / "data" / "movilan_slots"
+"""Where `python train.py lang --slot-data` usually reads the MoViLan authors' labelled sentences."""
+
+
+def sentence_words(text: str) -> tuple:
+    """A sentence as lower-case words, punctuation dropped: how two copies of one instruction compare."""
+    return tuple("".join(c if c.isalnum() else " " for c in text.lower()).split())
+
+
+def slot_data_overlap(trajs: list[dict], slot_dir: Path = SLOT_DATA) -> dict:
+    """How many step sentences of `trajs` appear word for word among the sentences the language module
+    trains and stops on (the slot data's train and dev splits): sentences it may have learnt by heart.
+    Empty when the slot data is not there."""
+    if not (Path(slot_dir) / "train" / "seq.in").exists():
+        return {}
+    trained = {sentence_words(" ".join(ex.words)) for split in ("train", "dev")
+               if (Path(slot_dir) / split / "seq.in").exists() for ex in read_slot_split(Path(slot_dir), split)}
+    sentences = [sentence_words(d) for t in trajs for a in t.get("turk_annotations", {}).get("anns", [])
+                 for d in a.get("high_descs", [])]
+    shared = [w for w in sentences if w in trained]
+    return {"slot_data": str(slot_dir), "sentences": len(sentences), "in_slot_data": len(shared),
+            "distinct_in_slot_data_8_words": len({w for w in shared if len(w) >= 8})}
+
+
 def print_language_report(m: dict) -> None:
     print(f"{m['sentences']} sentences scored ({m['annotations']} annotations) in {m['seconds']:.1f} s "
           f"(parsing {m['parse_seconds']:.1f} s)")
@@ -1498,6 +1587,11 @@ def print_language_report(m: dict) -> None:
     for k in ("annotations_with_more_sentences_than_subgoals", "annotations_with_fewer_sentences_than_subgoals"):
         if k in m:
             print(f"  {k.replace('_', ' ')}: {m[k]}")
+    o = m.get("slot_data_overlap")
+    if o:
+        print(f"  {o['in_slot_data']} of {o['sentences']} step sentences appear word for word in the language "
+              f"module's training sentences ({o['slot_data']} train + dev; {o['distinct_in_slot_data_8_words']} "
+              f"distinct ones of 8+ words)")
 
 
 def add_language_only_flags(p) -> None:
@@ -1552,7 +1646,8 @@ def run_language_only(episodes: Path, lang_ckpt: Path, graph_path: Path | None, 
           f"graph: {graph_path or 'none'}, {'raw' if raw else 'normalised'} sentences", flush=True)
     m = eval_language(trajs, model, tokenizer, graph, raw=raw)
     return {"episodes_file": str(episodes), "rooms": room_split, "graph": str(graph_path), "raw": raw,
-            "lang_ckpt": str(lang_ckpt), "trajectories": len(trajs), **m}
+            "lang_ckpt": str(lang_ckpt), "trajectories": len(trajs), **m,
+            "slot_data_overlap": slot_data_overlap(trajs)}
 
 
 def expert_exit_code(m: dict) -> int:
@@ -1874,6 +1969,12 @@ def main() -> int:
     p.add_argument("--seg-figure", type=Path, metavar="PNG",
                    help="with --perception: also draw RGB | predicted classes | ground truth | predicted "
                         "instances for 4 unseen frames (the README's docs/perception.png)")
+    p.add_argument("--look", choices=["plain", "varied"], default="plain",
+                   help="with --expert and --perception: the house's look, plain (one colour per type, boxes) "
+                        "or varied (materials, textures, light and shapes) (default: %(default)s)")
+    p.add_argument("--colour-lookup", action="store_true",
+                   help="with --perception: instead of the U-Net, score a quantised-RGB -> type table built "
+                        "from training-room frames (how far colour alone names the type)")
     p.add_argument("--exact-head", action="store_true",
                    help="with --perception: evaluate the U-Net's head on every pixel, not coarse to fine "
                         "(the agent's way; the two agree on 99.96%% of pixels)")
@@ -1902,6 +2003,9 @@ def main() -> int:
                    help="--expert and the default job: continue the run whose --out JSON this is (after "
                         "Ctrl-C it says \"partial\": true), replaying only the episodes it has not "
                         "finished; writes to --out, default this file")
+    p.add_argument("--compare", nargs=2, type=Path, metavar=("A.json", "B.json"),
+                   help="list the agent records (row, task id, annotation) whose outcome or step count differ "
+                        "between two result files; exits 1 when any do")
     p.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--checkpoints", type=Path, default=CHECKPOINTS, metavar="DIR",
                    help="the agent's checkpoints (lang.pt, graph.json, gcn.pt, seg.pt, lingunet.pt); a row that "
@@ -1938,6 +2042,12 @@ def main() -> int:
     if sum([args.expert is not None, args.slots is not None, args.mapping, args.perception, args.language_only,
             args.disambiguation is not None]) > 1:
         p.error("choose one mode: --expert, --slots, --mapping, --perception, --language-only or --disambiguation")
+    if args.compare:
+        differ = compare_results(*(read_json(path, "--compare") for path in args.compare))
+        for line in differ:
+            print(line)
+        print(f"{len(differ)} records differ between {args.compare[0]} and {args.compare[1]}")
+        return 1 if differ else 0
     if args.mapping:
         try:
             metrics = eval_mapping(args.rooms or "unseen", args.n or 60, args.seed, args.gcn, args.figures, args.threads or 1)
@@ -1954,11 +2064,15 @@ def main() -> int:
         metrics = eval_disambiguation(args.disambiguation)
         print_disambiguation_report(metrics)
     elif args.expert is not None:
-        metrics = eval_expert(args.expert, args.sample, args.seed, args.size, resume=resume, backend=args.backend)
+        metrics = eval_expert(args.expert, args.sample, args.seed, args.size, resume=resume, backend=args.backend,
+                              look=args.look)
         print_expert_report(metrics)
+    elif args.perception and args.colour_lookup:
+        metrics = eval_colour_lookup(args.rooms or "unseen", 240 if args.n is None else args.n, args.seed, args.look)
+        print_colour_lookup_report(metrics)
     elif args.perception:
         metrics = eval_perception(args.seg_ckpt, 240 if args.n is None else args.n, args.seed,
-                                  split=args.rooms or "unseen", exact_head=args.exact_head)
+                                  split=args.rooms or "unseen", exact_head=args.exact_head, look=args.look)
         print_perception_report(metrics)
         if args.seg_figure:
             perception_figure(args.seg_ckpt, args.seg_figure, args.seed)

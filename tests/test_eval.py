@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from house import alfred, episode, tasks
+from house import alfred, config, episode, tasks
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "alfred"
@@ -15,14 +15,51 @@ def run(*args, timeout=300):
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
-def test_default_job_runs_with_no_data(tmp_path):
+PROTOCOL_KEYS = ("split", "seed", "sample", "data_description", "paper_description")
+
+
+@pytest.mark.parametrize("split, seed", [(None, 2026), ("dev", 0)])
+def test_the_agent_job_says_what_it_measured(tmp_path, split, seed):
     out = tmp_path / "default.json"
-    parse = [] if (ROOT / "checkpoints" / "lang.pt").exists() else ["--parse", "expert"]
-    p = run("eval.py", "--n", "7", "--rows", "MoViLan", "--max-steps", "30", *parse, "--out", str(out))
+    p = run("eval.py", *(["--split", split] if split else []), "--n", "7", "--rows", "MoViLan", "--max-steps", "30",
+            "--out", str(out))
     assert p.returncode == 0, p.stderr
     m = json.loads(out.read_text())
     assert m["episodes"] == 7 and 0.0 <= m["success_rate"] <= 1.0
-    assert "Table 1" in p.stdout
+    assert {k: m[k] for k in ("split", "seed", "sample")} == {"split": split or "test", "seed": seed, "sample": 0}
+    assert m["data_description"] == f"generated instructions, built-in house, split {split or 'test'}, seed {seed}"
+    assert m["paper_description"] == "ALFRED tests_unseen, human instructions, Unity AI2-THOR"
+    assert "Table 1" in p.stdout and m["data_description"] in p.stdout and m["paper_description"] in p.stdout
+    rooms = set(config.rooms("dev" if split == "dev" else "unseen"))
+    assert {r["scene"] for r in m["records"]} <= {f"FloorPlan{n}" for n in rooms}
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--n", "10"], "--n 10: a multiple of 7"),
+    (["--split", "train"], "--split train"),
+    (["--split", "dev", "--episodes", "x.jsonl"], "--split"),
+])
+def test_bad_protocol_flags_exit_2_in_one_line(args, needle):
+    p = run("eval.py", *args, timeout=60)
+    assert p.returncode == 2 and needle in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_the_splits_are_fixed_and_apart():
+    assert (config.DEV_SEED, config.TEST_SEED) == (0, 2026)
+    assert config.AGENT_SPLITS == {"dev": ("dev", 0), "test": ("unseen", 2026)}
+    assert not set(config.rooms("dev")) & set(config.rooms("unseen"))
+
+
+def test_compare_lists_the_records_that_differ(tmp_path):
+    record = {"row": "MoViLan", "task_id": "t1", "annotation": 0, "success": True, "agent_steps": 40}
+    a = {"records": [record, {**record, "task_id": "t2"}]}
+    b = {"records": [{**record, "agent_steps": 41}, {**record, "task_id": "t2"}]}
+    (tmp_path / "a.json").write_text(json.dumps(a))
+    (tmp_path / "b.json").write_text(json.dumps(b))
+    same = run("eval.py", "--compare", str(tmp_path / "a.json"), str(tmp_path / "a.json"), timeout=60)
+    assert same.returncode == 0 and "0 records differ" in same.stdout
+    differ = run("eval.py", "--compare", str(tmp_path / "a.json"), str(tmp_path / "b.json"), timeout=60)
+    assert differ.returncode == 1 and "t1#0" in differ.stdout and "t2" not in differ.stdout
 
 
 @pytest.mark.skipif(not (SHARED / "valid_seen.jsonl.gz").exists(), reason="../shared/data/alfred absent")
