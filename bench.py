@@ -1,6 +1,6 @@
 """Speed figures, one line per figure as `name: value unit` (speed targets live here, not in tests).
 
-    python bench.py sim        # renderer frames/s, Controller ms/step, sim process memory
+    python bench.py sim        # renderer frames/s, Controller ms/step, sim process memory [--look varied]
     python bench.py alfred     # generated episodes/min, expert replay episodes/min
     python bench.py lang       # parse ms/sentence (one thread), JointBERT training step s (batch 32)
     python bench.py map        # BEV projection + GCN ms per panorama (one thread)
@@ -32,11 +32,11 @@ def tour(n):
     return [("RotateRight", "LookDown", "MoveAhead", "RotateLeft", "LookUp", "MoveAhead")[i % 6] for i in range(n)]
 
 
-def frames_per_second(size, steps=60):
-    """In-process House.step with RGB + depth + instance segmentation, one core."""
+def frames_per_second(size, steps=60, look="plain"):
+    """In-process House.step with RGB + depth + instance segmentation, one core, in the house's `look`."""
     total, count = 0.0, 0
     for scene in BENCH_SCENES:
-        house = sim.House(scene, size, size, ALFRED_CAMERA.fov, camera_height=ALFRED_CAMERA.camera_height)
+        house = sim.House(scene, size, size, ALFRED_CAMERA.fov, camera_height=ALFRED_CAMERA.camera_height, look=look)
         house.step(action="LookDown", degrees=ALFRED_CAMERA.start_horizon)  # the view is full of furniture
         t = time.perf_counter()
         for a in tour(steps):
@@ -46,11 +46,11 @@ def frames_per_second(size, steps=60):
     return count / total
 
 
-def controller_ms_per_step(size=300, steps=60):
+def controller_ms_per_step(size=300, steps=60, look="plain"):
     """ms per Controller.step over the FIFO protocol, and the in-process ms for the same steps."""
     from ai2thor.controller import Controller
     c = Controller(local_executable_path=sim.executable_path(), x_display="0", scene="FloorPlan1",
-                   width=size, height=size, renderDepthImage=True, renderInstanceSegmentation=True)
+                   width=size, height=size, renderDepthImage=True, renderInstanceSegmentation=True, look=look)
     try:
         c.step(action="Pass")
         t = time.perf_counter()
@@ -61,7 +61,7 @@ def controller_ms_per_step(size=300, steps=60):
         rss = sim_rss_mb(pid)
     finally:
         c.stop()
-    house = sim.House("FloorPlan1", size, size)
+    house = sim.House("FloorPlan1", size, size, look=look)
     house.step(action="Pass")
     t = time.perf_counter()
     for a in tour(steps):
@@ -81,10 +81,12 @@ def sim_rss_mb(pid):
     return float("nan")
 
 
-def bench_sim():
-    print(f"sim_fps_300: {frames_per_second(300):.1f} frames/s")
-    print(f"sim_fps_150: {frames_per_second(150):.1f} frames/s")
-    via, direct, rss = controller_ms_per_step(300)
+def bench_sim(look="plain"):
+    """The simulator's figures in the house's `look` (plain or varied)."""
+    print(f"look: {look}")
+    print(f"sim_fps_300: {frames_per_second(300, look=look):.1f} frames/s")
+    print(f"sim_fps_150: {frames_per_second(150, look=look):.1f} frames/s")
+    via, direct, rss = controller_ms_per_step(300, look=look)
     print(f"controller_step_300: {via:.2f} ms/step")
     print(f"inprocess_step_300: {direct:.2f} ms/step")
     print(f"controller_overhead_300: {via - direct:.2f} ms/step")
@@ -362,6 +364,8 @@ def main(argv=None):
                         help="map: GCN checkpoint (default: %(default)s; untrained if absent)")
     parser.add_argument("--seg-ckpt", default=str(Path(__file__).resolve().parent / "checkpoints" / "seg.pt"),
                         help="seg: U-Net checkpoint (default: %(default)s; an untrained decoder if absent)")
+    parser.add_argument("--look", choices=["plain", "varied"], default="plain",
+                        help="sim: the house's look (default: %(default)s)")
     parser.add_argument("--episodes", type=positive_int, default=1000, help="soak: episodes (default: %(default)s)")
     parser.add_argument("--every", type=positive_int, default=100,
                         help="soak: print memory after this many episodes (default: %(default)s)")
@@ -375,7 +379,7 @@ def main(argv=None):
     if args.what == "soak":
         bench_soak(args.episodes, args.every, args.size)
     elif args.what == "sim":
-        bench_sim()
+        bench_sim(args.look)
     elif args.what == "alfred":
         bench_alfred()
     elif args.what == "map":
