@@ -905,6 +905,38 @@ def gallery(out, scenes=("FloorPlan1", "FloorPlan201", "FloorPlan301", "FloorPla
     return out
 
 
+def look_picture(out, scenes=("FloorPlan1", "FloorPlan201", "FloorPlan301", "FloorPlan401"), size=300):
+    """docs/look.png: the gallery's four views, each plain | varied, then one view's varied frame beside
+    two RandomizeMaterials draws of it."""
+    from PIL import Image, ImageDraw
+
+    def labelled(frame, text):
+        img = Image.fromarray(frame)
+        ImageDraw.Draw(img).text((6, 6), text, fill=(255, 255, 0))
+        return np.asarray(img)
+
+    rows = []
+    for scene in scenes:
+        pair, turns = [], None
+        for look in ("plain", "varied"):
+            house = House(scene, size, size, look=look)
+            house.step(action="LookDown")
+            house.step(action="LookDown")
+            if turns is None:   # the plain house picks the view, the varied one shows the same
+                turns = max(range(4), key=lambda r: _view_score(house, r))
+            for _ in range(turns):
+                house.step(action="RotateRight")
+            pair.append(labelled(house.step(action="Pass").frame, f"{scene}: {look}"))
+        rows.append(np.concatenate(pair, 1))
+    tiles = [labelled(house.step(action="Pass").frame, f"{scenes[-1]}: varied, its own draw")]
+    for k in (1, 2):
+        tiles.append(labelled(house.step(action="RandomizeMaterials").frame, f"RandomizeMaterials, draw {k}"))
+    top = np.concatenate([np.concatenate(rows[:2], 1), np.concatenate(rows[2:], 1)], 0)
+    bottom = np.concatenate(tiles + [np.zeros_like(tiles[0])], 1)
+    atomic_write(out, lambda tmp: Image.fromarray(np.concatenate([top, bottom], 0)).save(tmp, format="PNG"))
+    return out
+
+
 def _view_score(house, turns):
     """How many distinct objects a view shows: the gallery faces the busiest direction."""
     saved = house.rotation
@@ -928,12 +960,16 @@ def main(argv=None):
     p.add_argument("--out", default="docs/gallery.png")
     p.add_argument("--size", type=positive_int, default=300)
     add_debug_flag(p)
+    p = sub.add_parser("look", help="write docs/look.png: four views plain and varied, two RandomizeMaterials draws")
+    p.add_argument("--out", default="docs/look.png")
+    p.add_argument("--size", type=positive_int, default=300)
+    add_debug_flag(p)
     args = parser.parse_args(argv)
     if args.command == "serve":
         serve(args.width, args.height)
     else:
         check_output_path(args.out)
-        print(gallery(args.out, size=args.size))
+        print((gallery if args.command == "gallery" else look_picture)(args.out, size=args.size))
     return 0
 
 
