@@ -3,7 +3,8 @@ colours, a pinhole camera with THOR's conventions (yaw about +y, horizon positiv
 and a numpy z-buffer over axis-aligned box faces that gives depth, an entity index per pixel and
 shaded RGB. sim.py builds the boxes of a room (SceneGeometry) and calls render() for every frame.
 
-Nothing here knows about THOR's actions or objects' states: it draws boxes.
+Nothing here knows about THOR's actions or objects' states: it draws boxes (and, for the varied look,
+the cylinders and ellipsoids varied.py puts inside some of them).
 """
 import math
 import struct

@@ -2,6 +2,7 @@
 shapes, materials, light and THOR's RandomizeMaterials / RandomizeLighting with THOR's argument checks."""
 import hashlib
 import math
+import re
 
 import numpy as np
 import pytest
@@ -220,7 +221,7 @@ def test_thor_argument_checks_fail_the_event_and_change_nothing(room, action, me
     before = checked.step(action="Pass").frame.copy()
     e = checked.step(dict(action))
     assert not e.metadata["lastActionSuccess"] and e.metadata["errorCode"] == "InvalidArgument"
-    assert __import__("re").search(message, e.metadata["errorMessage"]), e.metadata["errorMessage"]
+    assert re.search(message, e.metadata["errorMessage"]), e.metadata["errorMessage"]
     assert np.array_equal(e.frame, before)
     for follow in ({"action": action["action"]}, {"action": "Pass"}):   # the failed call drew nothing
         assert np.array_equal(checked.step(dict(follow)).frame, clean.step(dict(follow)).frame)
@@ -239,8 +240,7 @@ def test_randomize_needs_the_varied_look_and_the_controller_takes_the_look_key()
         assert c.step(action="RandomizeMaterials").metadata["lastActionSuccess"]
         assert np.array_equal(c.reset("FloorPlan1").frame, varied)   # reset: the room's own draw again
         plain = c.reset("FloorPlan1", look="plain").frame
-        assert np.array_equal(plain, sim.House("FloorPlan1", 48, 48, c.initialization_parameters.get("fieldOfView", 90))
-                              .step(action="Pass").frame)
+        assert np.array_equal(plain, sim.House("FloorPlan1", 48, 48).step(action="Pass").frame)
     finally:
         c.stop()
 
@@ -264,3 +264,12 @@ def test_dev_and_unseen_rooms_wear_no_training_material():
         house = sim.alfred_house(f"FloorPlan{room}", size=8, look="varied")
         worn = {materials.MATERIALS[i].set for i in house.geometry.material}
         assert worn == {"val" if room in DEV_ROOMS else "test" if room in UNSEEN_ROOMS else "train"}, room
+
+
+def test_colour_lookup_reads_the_plain_look_and_not_the_varied_one():
+    import eval as evaluation
+    scores = {look: evaluation.eval_colour_lookup("dev", 12, 0, look, n_train=24)["colour_lookup"]
+              for look in ("plain", "varied")}
+    assert scores["plain"]["pixel_accuracy"] > 0.7
+    assert scores["varied"]["pixel_accuracy"] < scores["plain"]["pixel_accuracy"] - 0.2
+    assert scores["varied"]["miou"] < 0.15
