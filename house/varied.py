@@ -64,6 +64,8 @@ class VariedGeometry(SceneGeometry):
         return self.lit[1]
 
     def refresh(self):
+        """SceneGeometry's boxes, then the small objects' shapes in place of their boxes, and the floor's
+        contact shadow."""
         super().refresh()
         f, n = self.faces, len(self.objects)
         lo, hi, ids, hollow = f["box_lo"][::6].copy(), f["box_hi"][::6].copy(), f["id"][::6], f["hollow"][::6]
