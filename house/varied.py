@@ -51,16 +51,15 @@ class VariedGeometry(SceneGeometry):
         self.lit = None   # (light, lit texels): lit_texels' last answer
 
     def lit_texels(self, light):
-        """(9 * slots * T * T,) uint32: the worn texels as lit on each face code (light_table), code-major;
-        recomputed only when the light or the materials change."""
+        """(9 * slots * T * T, 3) uint8: the worn texels' RGB as lit on each face code (light_table),
+        code-major; recomputed only when the light or the materials change."""
         if self.lit is None or self.lit[0] != light:
             rgba = self.worn_texels.reshape(-1).view(np.uint8).reshape(-1, 4)
             table = light_table(light)                                          # (3, 9)
-            lit = np.empty((table.shape[1], len(rgba), 4), np.uint8)
-            lit[..., 3] = 255
+            lit = np.empty((table.shape[1], len(rgba), 3), np.uint8)
             for c in range(3):
                 lit[..., c] = np.minimum(rgba[None, :, c] * table[c][:, None], 255)
-            self.lit = (light, lit.view(np.uint32).reshape(-1))
+            self.lit = (light, lit.reshape(-1, 3))
         return self.lit[1]
 
     def refresh(self):
@@ -192,15 +191,15 @@ def shade(g, light, eye, rotation, horizon, camera, depth, index, face):
     tv = ((v * scale + np.float32(65536)).astype(np.int32) + entity * 41) & (TEXELS - 1)
     texel = g.texel_base[entity] + tv * TEXELS + tu
     lit = g.lit_texels(light)
-    rgb = lit[codes * (len(lit) // (CEILING_CODE + 1)) + texel].view(np.uint8).reshape(-1, 4)
+    rgb = np.take(lit, codes * (len(lit) // (CEILING_CODE + 1)) + texel, axis=0)     # (HW, 3)
     if len(curved):   # lit per pixel by its own normal
         cos = np.maximum(normals @ np.array(light.direction, np.float32), 0)[:, None]
         albedo = g.worn_texels.reshape(-1)[texel[curved]].view(np.uint8).reshape(-1, 4)[:, :3]
         factor = np.array(light.ambient, np.float32) + cos * np.array(light.key, np.float32)
-        rgb[curved, :3] = np.minimum(albedo * factor, 255)
+        rgb[curved] = np.minimum(albedo * factor, 255)
     floor = np.flatnonzero((entity == g.floor_index) & (codes == 6))
     (x0, z0), shadow = g.shadow_origin, g.shadow
     cx = np.clip(((points[0, floor] - x0) / SHADOW_CELL).astype(np.int32), 0, shadow.shape[0] - 1)
     cz = np.clip(((points[2, floor] - z0) / SHADOW_CELL).astype(np.int32), 0, shadow.shape[1] - 1)
-    rgb[floor, :3] = rgb[floor, :3] * shadow[cx, cz][:, None]
-    return np.ascontiguousarray(rgb[:, :3]).reshape(h, w, 3)
+    rgb[floor] = np.take(rgb, floor, axis=0) * shadow[cx, cz][:, None]
+    return rgb.reshape(h, w, 3)
