@@ -424,7 +424,8 @@ def randomized_light(light: Light, rng, brightness, randomize_color, hue, satura
 
 # ---------------------------------------------------------------------------------------------
 # THOR 5.0's argument checks of RandomizeMaterials and RandomizeLighting (its documentation's arguments
-# and defaults; the messages are those THOR's agent throws). A ValueError here fails the action.
+# and defaults; the messages are those THOR's agent throws). A TypeError is an argument THOR cannot convert
+# (its dispatcher answers InvalidArgument); a ValueError is an ArgumentException THOR's action throws.
 
 MATERIAL_SET_ARGUMENTS = {"useTrainMaterials": "train", "useValMaterials": "val", "useTestMaterials": "test"}
 THOR_ROOM_TYPES = {"kitchen", "livingroom", "bedroom", "bathroom", "robothor"}
@@ -433,7 +434,7 @@ THOR_ROOM_TYPES = {"kitchen", "livingroom", "bedroom", "bathroom", "robothor"}
 def optional_bool(action, name):
     value = action.get(name)
     if value is not None and not isinstance(value, bool):
-        raise ValueError(f"{action['action']}: {name} must be true, false or null, got {value!r}")
+        raise TypeError(f"{action['action']}: {name} must be true, false or null, got {value!r}")
     return value
 
 
@@ -445,7 +446,7 @@ def materials_request(action, room):
     in_room_types = action.get("inRoomTypes")
     if in_room_types is not None and (not isinstance(in_room_types, (list, tuple))
                                       or not all(isinstance(t, str) for t in in_room_types)):
-        raise ValueError(f"RandomizeMaterials: inRoomTypes must be a list of strings or null, got {in_room_types!r}")
+        raise TypeError(f"RandomizeMaterials: inRoomTypes must be a list of strings or null, got {in_room_types!r}")
     chosen = set()
     if in_room_types is not None:
         if not in_room_types:
@@ -471,13 +472,13 @@ def materials_request(action, room):
 
 
 def unit_range(action, name, default, upper=1.0):
-    """A (min, max) pair of numbers from the action (THOR takes a 2-element float array), or `default`."""
+    """The numbers of a (min, max) range argument (THOR takes a float array), or `default`."""
     value = action.get(name)
     if value is None:
         return default
     if not isinstance(value, (list, tuple)) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                                        for v in value):
-        raise ValueError(f"RandomizeLighting: {name} must be a pair of numbers, got {value!r}")
+        raise TypeError(f"RandomizeLighting: {name} must be a list of numbers, got {value!r}")
     return tuple(float(v) for v in value)
 
 

@@ -488,8 +488,10 @@ class House:
         room = room_number(self.scene_name)
         try:
             sets, room_types, result = materials.materials_request(action, room)
-        except ValueError as e:
+        except TypeError as e:    # THOR cannot convert the argument: InvalidArgument (the Controller raises)
             raise ActionError(str(e), "InvalidArgument") from None
+        except ValueError as e:   # THOR's action throws: a failed action, which the Controller returns
+            raise ActionError(str(e), "UnhandledException") from None
         redraw = int(self.look_rng.integers(1, 2 ** 31))
         self.material_draw = MaterialDraw(self.look_config.seed, room, redraw, sets, room_types)
         self.geometry.wear(self.material_draw)
@@ -501,8 +503,10 @@ class House:
         self.varied_only("RandomizeLighting")
         try:
             request = materials.lighting_request(action)
-        except ValueError as e:
+        except TypeError as e:
             raise ActionError(str(e), "InvalidArgument") from None
+        except ValueError as e:
+            raise ActionError(str(e), "UnhandledException") from None
         own = materials.room_light(room_number(self.scene_name), self.look_config)
         self.light = materials.randomized_light(own, self.look_rng, **request)
 

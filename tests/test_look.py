@@ -184,35 +184,40 @@ def test_looks_differ_and_seeds_differ():
 
 # ---------------------------------------------------------------------------------------------
 # THOR's checks (https://ai2thor.allenai.org/ithor/documentation/objects/domain-randomization): a bad
-# action fails with THOR's message and changes nothing, not even the next randomization.
+# action fails with THOR's message and changes nothing, not even the next randomization. An argument THOR
+# cannot take is InvalidArgument (the Controller raises ValueError); what THOR's action itself throws is
+# a failed action (UnhandledException, returned by the Controller).
+TYPE, THROWN = "InvalidArgument", "UnhandledException"
 BAD_ACTIONS = [
-    (1, {"action": "RandomizeMaterials", "useTrainMaterial": True}, "invalid argument"),
-    (1, {"action": "RandomizeMaterials", "useTrainMaterials": "yes"}, "must be true, false or null"),
-    (1, {"action": "RandomizeMaterials", "inRoomTypes": "Kitchen"}, "must be a list of strings"),
-    (1, {"action": "RandomizeMaterials", "useTrainMaterials": False},
+    (1, {"action": "RandomizeMaterials", "useTrainMaterial": True}, TYPE, "invalid argument"),
+    (1, {"action": "RandomizeMaterials", "useTrainMaterials": "yes"}, TYPE, "must be true, false or null"),
+    (1, {"action": "RandomizeMaterials", "inRoomTypes": "Kitchen"}, TYPE, "must be a list of strings"),
+    (1, {"action": "RandomizeMaterials", "useTrainMaterials": False}, THROWN,
      "cannot set useTrainMaterials=false inside of a train scene"),
-    (5, {"action": "RandomizeMaterials", "useValMaterials": False},
+    (5, {"action": "RandomizeMaterials", "useValMaterials": False}, THROWN,
      "cannot set useValMaterials=false inside of a val scene"),
-    (9, {"action": "RandomizeMaterials", "useTestMaterials": False},
+    (9, {"action": "RandomizeMaterials", "useTestMaterials": False}, THROWN,
      "cannot set useTestMaterials=false inside of a test scene"),
-    (1, {"action": "RandomizeMaterials", "inRoomTypes": []}, "inRoomTypes must have a non-zero length"),
-    (1, {"action": "RandomizeMaterials", "inRoomTypes": ["Garage"]}, "unknown room type: Garage"),
-    (1, {"action": "RandomizeMaterials", "inRoomTypes": ["Bedroom"]}, 'must include "kitchen" inside of a kitchen scene'),
-    (1, {"action": "RandomizeLighting", "colour": True}, "invalid argument"),
-    (1, {"action": "RandomizeLighting", "brightness": 1.0}, "must be a pair of numbers"),
-    (1, {"action": "RandomizeLighting", "synchronized": "no"}, "must be true, false or null"),
-    (1, {"action": "RandomizeLighting", "brightness": [-0.5, 1.0]}, "Each brightness must be >= 0"),
-    (1, {"action": "RandomizeLighting", "hue": [0.2, 1.5]}, r"hue range must be in \[0:1\]"),
-    (1, {"action": "RandomizeLighting", "saturation": [-0.1, 0.5]}, r"saturation range must be in \[0:1\]"),
-    (1, {"action": "RandomizeLighting", "brightness": [0.5, 1.0, 1.5]}, "must each have 2 values"),
-    (1, {"action": "RandomizeLighting", "randomizeColor": False, "hue": [0, 1]}, "Cannot pass in randomizeColor=False"),
-    (1, {"action": "RandomizeLighting", "brightness": [float("nan"), 1.0]}, "must be a finite number"),
-    (1, {"action": "RandomizeLighting", "hue": [0.0, float("inf")]}, "must be a finite number"),
+    (1, {"action": "RandomizeMaterials", "inRoomTypes": []}, THROWN, "inRoomTypes must have a non-zero length"),
+    (1, {"action": "RandomizeMaterials", "inRoomTypes": ["Garage"]}, THROWN, "unknown room type: Garage"),
+    (1, {"action": "RandomizeMaterials", "inRoomTypes": ["Bedroom"]}, THROWN,
+     'must include "kitchen" inside of a kitchen scene'),
+    (1, {"action": "RandomizeLighting", "colour": True}, TYPE, "invalid argument"),
+    (1, {"action": "RandomizeLighting", "brightness": 1.0}, TYPE, "must be a list of numbers"),
+    (1, {"action": "RandomizeLighting", "synchronized": "no"}, TYPE, "must be true, false or null"),
+    (1, {"action": "RandomizeLighting", "brightness": [-0.5, 1.0]}, THROWN, "Each brightness must be >= 0"),
+    (1, {"action": "RandomizeLighting", "hue": [0.2, 1.5]}, THROWN, r"hue range must be in \[0:1\]"),
+    (1, {"action": "RandomizeLighting", "saturation": [-0.1, 0.5]}, THROWN, r"saturation range must be in \[0:1\]"),
+    (1, {"action": "RandomizeLighting", "brightness": [0.5, 1.0, 1.5]}, THROWN, "must each have 2 values"),
+    (1, {"action": "RandomizeLighting", "randomizeColor": False, "hue": [0, 1]}, THROWN,
+     "Cannot pass in randomizeColor=False"),
+    (1, {"action": "RandomizeLighting", "brightness": [float("nan"), 1.0]}, TYPE, "must be a finite number"),
+    (1, {"action": "RandomizeLighting", "hue": [0.0, float("inf")]}, TYPE, "must be a finite number"),
 ]
 
 
-@pytest.mark.parametrize("room, action, message", BAD_ACTIONS)
-def test_thor_argument_checks_fail_the_event_and_change_nothing(room, action, message):
+@pytest.mark.parametrize("room, action, code, message", BAD_ACTIONS)
+def test_thor_argument_checks_fail_the_event_and_change_nothing(room, action, code, message):
     def house():
         h = sim.alfred_house(f"FloorPlan{room}", size=32, look="varied")
         h.step(action="LookDown", degrees=30)
@@ -220,7 +225,7 @@ def test_thor_argument_checks_fail_the_event_and_change_nothing(room, action, me
     clean, checked = house(), house()
     before = checked.step(action="Pass").frame.copy()
     e = checked.step(dict(action))
-    assert not e.metadata["lastActionSuccess"] and e.metadata["errorCode"] == "InvalidArgument"
+    assert not e.metadata["lastActionSuccess"] and e.metadata["errorCode"] == code
     assert re.search(message, e.metadata["errorMessage"]), e.metadata["errorMessage"]
     assert np.array_equal(e.frame, before)
     for follow in ({"action": action["action"]}, {"action": "Pass"}):   # the failed call drew nothing
@@ -235,8 +240,10 @@ def test_randomize_needs_the_varied_look_and_the_controller_takes_the_look_key()
                          renderInstanceSegmentation=True, look="varied")
     try:
         varied = c.step(action="Pass").frame.copy()
-        with pytest.raises(ValueError, match="cannot set useTrainMaterials=false"):
-            c.step(action="RandomizeMaterials", useTrainMaterials=False)
+        e = c.step(action="RandomizeMaterials", useTrainMaterials=False)   # THOR returns this failure ...
+        assert not e.metadata["lastActionSuccess"] and "cannot set useTrainMaterials=false" in e.metadata["errorMessage"]
+        with pytest.raises(ValueError, match="must be true, false or null"):   # ... and raises for this one
+            c.step(action="RandomizeMaterials", useTrainMaterials="no")
         assert c.step(action="RandomizeMaterials").metadata["lastActionSuccess"]
         assert np.array_equal(c.reset("FloorPlan1").frame, varied)   # reset: the room's own draw again
         plain = c.reset("FloorPlan1", look="plain").frame
