@@ -222,7 +222,7 @@ def bench_seg(ckpt=None, n=30):
     import torch
     import models
     import movilan
-    from eval import perception_frames, segmentation_classes
+    from house.samples import perception_frames, segmentation_classes
     torch.set_num_threads(1)
     if ckpt and Path(ckpt).exists():
         model = models.load_segmentation_unet(ckpt)

@@ -1,11 +1,12 @@
 """Evaluation jobs.
 
-    python eval.py [--n 28] [--rows ROWS] [--workers N] [--subgoals] [--figures DIR] [--out results.json]
-        the default job, with no data beyond the pip packages: the MoViLan agent on the embedded
-        benchmark (episodes generated in ALFRED's 12 unseen rooms, seed 0, 4 per task type), Table 1
-        (SR, GC, PLW-SR, PLW-GC with 95% intervals) for the rows MoViLan and MoViLan + PerfectMap
-        (--rows adds MoViLan + GTSeg, MoViLan (projection only), MoViLan + GTSeg + PerfectMap);
-        --subgoals adds Table 2.
+    python eval.py [--split test|dev] [--n 56] [--rows ROWS] [--workers N] [--subgoals] [--out results.json]
+        the default job, with no data beyond the pip packages: the MoViLan agent on a generated benchmark,
+        Table 1 (SR, GC, PLW-SR, PLW-GC with 95% intervals) for the rows MoViLan and MoViLan + PerfectMap
+        (--rows adds MoViLan + GTSeg, MoViLan (projection only), MoViLan + GTSeg + PerfectMap); --subgoals
+        adds Table 2. --split test (the default): 56 episodes in ALFRED's 12 unseen rooms at TEST_SEED,
+        run to report; --split dev: 56 episodes in the 8 dev rooms at DEV_SEED, where failures are traced
+        and rules chosen (house/config.py).
     python eval.py --episodes ../shared/data/alfred/valid_seen.jsonl.gz [--sample N] [--rooms dev] ...
         the agent on ALFRED trajectories, every (trajectory, annotation) pair; --shard i/n runs one
         slice, --merge A.json B.json --out all.json recomputes every figure from the slices' records.
@@ -32,7 +33,6 @@ import os
 import signal
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
@@ -43,129 +43,9 @@ ROOT = Path(__file__).resolve().parent
 LANG_COMMAND = "python train.py lang --slot-data ../shared/data/movilan_slots"
 
 
-# ---------------------------------------------------------------------------------------
-# Slot-labelled sentences in the MoViLan / JointBERT layout:
-#   DIR/{train,dev,test}/seq.in   one whitespace-tokenised sentence per line
-#   DIR/{train,dev,test}/seq.out  one plain (not BIO) slot label per word
-#   DIR/{train,dev,test}/label    one intent per line
-# ---------------------------------------------------------------------------------------
-
-class SlotExample(NamedTuple):
-    words: list[str]
-    slots: list[str]
-    intent: str
-
-
-def _lines(path: Path) -> tuple[list[str], int, int]:
-    """Lines without trailing whitespace or trailing blank lines; also how many of each were cut."""
-    raw = path.read_text(encoding="utf-8").split("\n")
-    lines = [line.rstrip() for line in raw]
-    n_trailing_spaces = sum(line != raw_line for line, raw_line in zip(lines, raw))
-    n_blank_tail = 0
-    while lines and lines[-1] == "":
-        lines.pop()
-        n_blank_tail += 1
-    return lines, n_trailing_spaces, max(0, n_blank_tail - 1)  # one final "\n" is normal
-
-
-def read_slot_split(root: Path, split: str) -> list[SlotExample]:
-    """Sentences of one split. Copes with the MoViLan corpus' quirks and says so in one line."""
-    d = Path(root) / split
-    files = {name: _lines(d / name) for name in ("seq.in", "seq.out", "label")}
-    seq_in, seq_out, label = (files[name][0] for name in ("seq.in", "seq.out", "label"))
-    if not len(seq_in) == len(seq_out) == len(label):
-        raise ValueError(f"{d}: seq.in, seq.out and label have {len(seq_in)}, {len(seq_out)} "
-                         f"and {len(label)} non-blank-ending lines; they must match line by line")
-    examples, n_empty, n_misaligned = [], 0, 0
-    for words, slots, intent in zip(seq_in, seq_out, label):
-        words, slots = words.split(), slots.split()
-        if not words:
-            n_empty += 1
-        elif len(words) != len(slots):
-            n_misaligned += 1
-        else:
-            examples.append(SlotExample(words, slots, intent.strip()))
-    notes = [f"dropped {files[n][2]} extra blank lines at the end of {n}"
-             for n in files if files[n][2]]
-    n_spaces = sum(files[n][1] for n in files)
-    if n_spaces:
-        notes.append(f"stripped trailing spaces on {n_spaces} lines")
-    if n_empty:
-        notes.append(f"skipped {n_empty} blank sentences")
-    if n_misaligned:
-        notes.append(f"skipped {n_misaligned} sentences whose word and label counts differ")
-    if notes:
-        print(f"{d}: {len(examples)} sentences; " + "; ".join(notes))
-    return examples
-
-
-# ---------------------------------------------------------------------------------------
-# Metrics. A slot span is a maximal run of consecutive words with the same non-O label
-# (the labels are plain, not BIO); a predicted span counts only if its start, end and
-# label all match a gold span, as in conlleval.
-# ---------------------------------------------------------------------------------------
-
-def slot_spans(labels: list[str]) -> list[tuple[int, int, str]]:
-    """['O', 'target_obj', 'target_obj', 'O'] -> [(1, 3, 'target_obj')] (end exclusive)."""
-    spans, i = [], 0
-    while i < len(labels):
-        if labels[i] == "O":
-            i += 1
-            continue
-        j = i
-        while j < len(labels) and labels[j] == labels[i]:
-            j += 1
-        spans.append((i, j, labels[i]))
-        i = j
-    return spans
-
-
-def _prf(tp: int, n_pred: int, n_gold: int) -> dict:
-    p = tp / n_pred if n_pred else 0.0
-    r = tp / n_gold if n_gold else 0.0
-    return {"precision": p, "recall": r, "f1": 2 * p * r / (p + r) if p + r else 0.0}
-
-
-def slot_metrics(gold: list[list[str]], pred: list[list[str]]) -> dict:
-    """Micro precision / recall / F1 over spans, overall and per label."""
-    tp, n_pred, n_gold = {}, {}, {}
-    for g, p in zip(gold, pred):
-        g_spans, p_spans = set(slot_spans(g)), set(slot_spans(p))
-        for _, _, lab in g_spans:
-            n_gold[lab] = n_gold.get(lab, 0) + 1
-        for _, _, lab in p_spans:
-            n_pred[lab] = n_pred.get(lab, 0) + 1
-        for _, _, lab in g_spans & p_spans:
-            tp[lab] = tp.get(lab, 0) + 1
-    per_label = {lab: {**_prf(tp.get(lab, 0), n_pred.get(lab, 0), n_gold.get(lab, 0)),
-                       "support": n_gold.get(lab, 0)}
-                 for lab in sorted(set(n_gold) | set(n_pred))}
-    return {**_prf(sum(tp.values()), sum(n_pred.values()), sum(n_gold.values())),
-            "per_label": per_label}
-
-
-def evaluate_examples(model: "models.JointBert", tokenizer: "models.WordPieceTokenizer",
-                      examples: list[SlotExample]) -> dict:
-    """Parse the examples' sentences and score them against their gold labels."""
-    model.eval()
-    from models import parse  # torch is imported only by the jobs that need it
-    parses = parse(model, tokenizer, [" ".join(ex.words) for ex in examples])
-    # A truncated sentence has fewer predicted slots than words: the rest count as "O".
-    pred = [p.slots + ["O"] * (len(ex.words) - len(p.slots)) for p, ex in zip(parses, examples)]
-    slots = slot_metrics([ex.slots for ex in examples], pred)
-    intent_ok = [p.intent == ex.intent for p, ex in zip(parses, examples)]
-    exact = [ok and s == ex.slots for ok, s, ex in zip(intent_ok, pred, examples)]
-    n = max(1, len(examples))
-    return {"n_sentences": len(examples),
-            "intent_accuracy": sum(intent_ok) / n,
-            "slot_precision": slots["precision"], "slot_recall": slots["recall"],
-            "slot_f1": slots["f1"], "exact_match": sum(exact) / n,
-            "per_label": slots["per_label"]}
-
-
 def eval_slots(slot_dir: Path, ckpt: Path, split: str = "test") -> dict:
     """Intent accuracy, slot F1, per-label F1 and exact match of a checkpoint on one split."""
-    from models import load_joint_bert
+    from models import evaluate_examples, load_joint_bert, read_slot_split
     model, tokenizer = open_checkpoint(ckpt, load_joint_bert, LANG_COMMAND)
     examples = read_slot_split(slot_dir, split)
     t0 = time.perf_counter()
@@ -365,58 +245,6 @@ PAPER_MAPPING = {"projection": {"navigable": 0.651, "big": 0.623, "medium": 0.60
 MAP_ROOM_SPLITS = {"unseen": "unseen", "seen": "training", "dev": "dev"}
 
 
-def mapping_target(rng, kinds):
-    """A navigation target present in the room: a size group first (uniformly among those with a
-    type here), then a type of it. Returns (type, group) or None."""
-    import movilan
-    groups = {g: [t for t in types if t in kinds] for g, types in movilan.TARGET_SIZE_GROUPS.items()}
-    groups = {g: ts for g, ts in groups.items() if ts}
-    if not groups:
-        return None
-    group = sorted(groups)[rng.integers(len(groups))]
-    return groups[group][rng.integers(len(groups[group]))], group
-
-
-def map_samples(split, n, seed, cfg, placements=False, horizons=(30.0,), progress=None, keep_views=0):
-    """n (projection, true map) pairs at random reachable poses of the rooms of `split` (a
-    house.config split name), one 4-view panorama each. Yields dicts with p (s, s, 4), truth
-    (s, s), target, group, room, pose. `placements`: re-place the pickupable objects per room
-    (the generator's object placements) rather than the room's own. The first `keep_views` samples
-    also keep their views (with RGB), for pictures. `horizons`: a panorama at each (4 views apiece),
-    all averaged into one projection."""
-    import numpy as np
-    import movilan
-    from house import maps, sim, tasks
-    from house.config import rooms
-    numbers = rooms(split)
-    rng = np.random.default_rng(seed)
-    per_room = [n // len(numbers) + (1 if i < n % len(numbers) else 0) for i in range(len(numbers))]
-    done, t0 = 0, time.perf_counter()
-    for number, count in zip(rng.permutation(numbers), per_room):
-        if count == 0:
-            continue
-        objects = None
-        if placements:
-            import random
-            _, objects = tasks.placed_objects(random.Random(f"map:{seed}:{number}"), int(number), tasks.GeneratorConfig())
-        house = sim.alfred_house(f"FloorPlan{number}", objects=objects)
-        kinds = {o["objectType"] for o in house.objects}
-        for _ in range(count):
-            choice = mapping_target(rng, kinds)
-            if choice is None:
-                break
-            x, z = house.reachable[rng.integers(len(house.reachable))]
-            pose = (float(x), float(z), float(90 * rng.integers(4)))
-            views = [v for h in horizons for v in maps.panorama(house, pose, h, rgb=done < keep_views)]
-            yield {"p": movilan.project_panorama(views, choice[0], cfg),
-                   "truth": maps.true_map(house, pose, choice[0], cfg.size),
-                   "target": choice[0], "group": choice[1], "room": int(number), "pose": pose,
-                   **({"views": views} if done < keep_views else {})}
-            done += 1
-            if progress and (done % progress == 0 or done == n):
-                print(f"  {done}/{n} panoramas ({time.perf_counter() - t0:.0f} s)", flush=True)
-
-
 def map_scores(pred, truth, groups, observed):
     """The mapping table's figures for predictions (n, s, s) against truths (n, s, s): recall per
     sample (mean and std over the samples that have such cells: navigable, and target by the
@@ -456,14 +284,16 @@ def eval_mapping(split="unseen", n=60, seed=0, ckpt=None, figures=None, threads=
     import torch
     import movilan
     from models import load_gcn
+    from house.samples import map_samples
     torch.set_num_threads(threads)
     ckpt = Path(ckpt or ROOT / "checkpoints" / "gcn.pt")
     gcn = load_gcn(ckpt)
     cfg = movilan.MappingConfig(size=gcn.cfg.size)
     print(f"mapping: {n} panoramas in the {split} rooms (seed {seed}), GCN {ckpt}", flush=True)
     t0 = time.perf_counter()
-    samples = list(map_samples(MAP_ROOM_SPLITS[split], n, seed, cfg, placements=split == "seen",
-                               progress=max(n // 4, 1), keep_views=1 if figures else 0))
+    samples = list(map_samples(MAP_ROOM_SPLITS[split], n, seed, cfg.size, movilan.TARGET_SIZE_GROUPS,
+                               lambda views, target: movilan.project_panorama(views, target, cfg),
+                               placements=split == "seen", progress=max(n // 4, 1), keep_views=1 if figures else 0))
     p = np.stack([s["p"] for s in samples])
     truth = np.stack([s["truth"] for s in samples])
     groups = [s["group"] for s in samples]
@@ -1132,136 +962,13 @@ def default_episodes(n_per_type=8, split="test", seed=None):
     return [alfred.episode_from_record(r, f"generated:{rooms}:{seed}:{i}") for i, r in enumerate(records)]
 
 
-# Perception (issue 12): frames rendered at random reachable poses with the generator's random
-# object placements, appearance jitter, and the segmentation figures (mIoU, small-object mIoU,
-# instance recall). train.py seg draws its frames from the same sampler, in rooms('training').
+# Perception: the segmentation figures (mIoU, small-object mIoU, instance recall) on frames of
+# house/samples.py (random reachable poses, the generator's random object placements, appearance
+# jitter); train.py seg draws its frames from the same sampler, in rooms('training').
 # ---------------------------------------------------------------------------------------
 
-def _house_modules():
-    """The house modules the perception jobs use (the one place that names them)."""
-    from house import scene, sim, tasks
-    from house.config import ALFRED_CAMERA, rooms
-    return scene, sim, tasks, ALFRED_CAMERA, rooms
-
-
-def segmentation_classes() -> tuple:
-    """The U-Net's classes: every object type of the 120 rooms, the pieces slicing makes, Floor,
-    Wall and Ceiling (the renderer's planes and wall boxes), sorted; and the pickupable ones."""
-    scene = _house_modules()[0]
-    objects = [o for name in scene.scene_names() for o in scene.scene_objects(name)]
-    sliced = {("EggCracked" if o["objectType"] == "Egg" else o["objectType"] + "Sliced")
-              for o in objects if o.get("sliceable")}
-    types = {o["objectType"] for o in objects} | sliced | {"Floor", "Wall", "Ceiling"}
-    small = {o["objectType"] for o in objects if o.get("pickupable")} | sliced
-    return tuple(sorted(types)), tuple(sorted(small))
-
-
-class PerceptionFrame(NamedTuple):
-    rgb: "np.ndarray"          # (H, W, 3) uint8
-    depth: "np.ndarray"        # (H, W) float32 metres
-    entity: "np.ndarray"       # (H, W) int32: the house's entity per pixel (object, floor, ceiling, walls)
-    entity_types: list         # entity index -> objectType ("Floor", "Ceiling", "Wall" for the planes)
-    visible: "np.ndarray"      # entity indices THOR calls visible (within 1.5 m) in this frame
-    room: int
-
-
-def perception_frames(split: str, n: int, seed: int, frames_per_layout: int = 6, size: int | None = None,
-                      aim_p: float = 0.0, look: str = "plain"):
-    """Yield n PerceptionFrames from rooms(split): per layout a random room, the generator's
-    random placement of the pickupable objects (tasks.placed_objects), then frames_per_layout
-    random reachable positions, headings (0/90/180/270) and ALFRED horizons (-30..60 by 15).
-    With probability aim_p (training only; 0 for the evaluation) a frame is aimed at a random
-    pickupable object instead: from a reachable position 0.5-1.5 m away, the heading and horizon
-    nearest to it (random poses mostly face walls and show few small objects).
-    Frames are ALFRED's (300x300, fov 60) unless `size` says otherwise (tests), in the house's `look`."""
-    import random
-    import numpy as np
-    scene, sim, tasks, camera, rooms = _house_modules()
-    rng = random.Random(f"perception:{split}:{seed}")
-    numbers = rooms(split)
-    cfg = tasks.GeneratorConfig()
-    horizons = [h for h in range(-30, 61, int(camera.look_step))]
-    made = 0
-    while made < n:
-        room = numbers[rng.randrange(len(numbers))]
-        _, objects = tasks.placed_objects(rng, room, cfg)
-        house = sim.alfred_house(f"FloorPlan{room}", objects=objects, size=size, look=look)
-        types = [o["objectType"] for o in house.objects] + ["Floor", "Ceiling", "Wall"]
-        small = [o["position"] for o in house.objects if o.get("pickupable")]
-        for _ in range(min(frames_per_layout, n - made)):
-            x, z = house.reachable[rng.randrange(len(house.reachable))]
-            rotation, horizon = rng.choice([0, 90, 180, 270]), rng.choice(horizons)
-            if aim_p and small and rng.random() < aim_p:
-                x, z, rotation, horizon = aimed_pose(house.reachable, small[rng.randrange(len(small))],
-                                                     scene.AGENT_Y + house.camera_height, horizons, rng)
-            house.apply({"action": "TeleportFull", "x": float(x), "y": scene.AGENT_Y, "z": float(z),
-                         "rotation": rotation, "horizon": horizon})
-            depth, entity, rgb = house.frames()
-            near = house.visibility(entity, depth)
-            yield PerceptionFrame(rgb, depth, entity.astype(np.int32), types, np.nonzero(near > 0)[0], room)
-            made += 1
-
-
-def aimed_pose(reachable, target: dict, eye_y: float, horizons: list, rng):
-    """A reachable (x, z) 0.5-1.5 m from `target` (a position {x, y, z}; the nearest 8 positions if
-    none is), the heading of 0/90/180/270 nearest to the target's bearing and the horizon of
-    `horizons` nearest to its elevation: (x, z, rotation, horizon)."""
-    import math
-    import numpy as np
-    dx, dz = target["x"] - reachable[:, 0], target["z"] - reachable[:, 1]
-    dist = np.hypot(dx, dz)
-    near = np.nonzero((dist >= 0.5) & (dist <= 1.5))[0]
-    if not len(near):
-        near = np.argsort(dist)[:8]
-    i = int(near[rng.randrange(len(near))])
-    bearing = math.degrees(math.atan2(dx[i], dz[i]))                  # 0 looks along +z, 90 along +x
-    pitch = math.degrees(math.atan2(eye_y - target["y"], max(dist[i], 1e-3)))  # positive looks down
-    horizon = min(horizons, key=lambda h: abs(h - pitch))
-    return float(reachable[i, 0]), float(reachable[i, 1]), int(round(bearing / 90.0)) % 4 * 90, horizon
-
-
-@dataclass
-class JitterConfig:
-    """Appearance jitter (ours): the house colours each type from a palette, so colour alone
-    nearly names the class; jittered frames make the model use shape and context."""
-    hue: float = 30.0
-    """Per instance: hue rotated by up to +-hue degrees (about the grey axis)."""
-    instance_brightness: float = 0.15
-    """Per instance: brightness scaled by 1 +- this."""
-    contrast: float = 0.25
-    """Per frame: contrast scaled by 1 +- this about the frame's mean."""
-    brightness: float = 20.0
-    """Per frame: up to +-this added to every channel (0..255)."""
-    noise: float = 6.0
-    """Per frame: Gaussian pixel noise with a standard deviation drawn from [0, noise]."""
-
-
-def appearance_jitter(rgb, entity, rng, cfg: JitterConfig = JitterConfig()):
-    """(H, W, 3) uint8 -> jittered (H, W, 3) uint8; `entity` (H, W) says which pixels are one
-    instance; rng: numpy Generator. One 3x3 colour matrix per instance, gathered per pixel."""
-    import numpy as np
-    k = int(entity.max()) + 1
-    theta = np.radians(rng.uniform(-cfg.hue, cfg.hue, k))
-    cos, sin = np.cos(theta)[:, None, None], np.sin(theta)[:, None, None]
-    skew = np.array([[0, -1, 1], [1, 0, -1], [-1, 1, 0]]) / np.sqrt(3)
-    rot = cos * np.eye(3) + (1 - cos) / 3 * np.ones((3, 3)) + sin * skew        # (K, 3, 3)
-    rot *= 1 + rng.uniform(-cfg.instance_brightness, cfg.instance_brightness, k)[:, None, None]
-    x = np.einsum("hwij,hwj->hwi", rot.astype(np.float32)[entity], rgb.astype(np.float32))
-    mean = x.mean()
-    x = (x - mean) * (1 + rng.uniform(-cfg.contrast, cfg.contrast)) + mean
-    x += rng.uniform(-cfg.brightness, cfg.brightness)
-    x += rng.normal(0.0, rng.uniform(0, cfg.noise), x.shape)
-    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
-
-
-def class_labels(frame: PerceptionFrame, classes: tuple):
-    """(H, W) int64 class ids of a frame (its entities' types looked up in `classes`)."""
-    import numpy as np
-    lookup = np.array([classes.index(t) for t in frame.entity_types], dtype=np.int64)
-    return lookup[frame.entity]
-
-
-def instance_recall(frame: PerceptionFrame, instances, instance_types, stuff=("Floor", "Wall", "Ceiling")):
+def instance_recall(frame: "house.samples.PerceptionFrame", instances, instance_types,
+                    stuff=("Floor", "Wall", "Ceiling")):
     """(matched, total): visible objects (within 1.5 m, not Floor/Wall/Ceiling) covered by a
     predicted instance of the same type at IoU >= 0.5."""
     import numpy as np
@@ -1284,13 +991,17 @@ def instance_recall(frame: PerceptionFrame, instances, instance_types, stuff=("F
 
 
 def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unseen",
-                    jitter: JitterConfig = JitterConfig(), exact_head: bool = False, look: str = "plain") -> dict:
-    """The segmentation figures on n frames of rooms(split), plain and jittered; `exact_head`: the U-Net's
-    head on every pixel instead of coarse to fine (SegmentationUNet.classify)."""
+                    jitter: "house.samples.JitterConfig | None" = None, exact_head: bool = False,
+                    look: str = "plain") -> dict:
+    """The segmentation figures on n frames of rooms(split), plain and jittered (`jitter`: default
+    JitterConfig()); `exact_head`: the U-Net's head on every pixel instead of coarse to fine
+    (SegmentationUNet.classify)."""
     import numpy as np
     import torch
     import models
     import movilan
+    from house.samples import JitterConfig, appearance_jitter, class_labels, perception_frames, segmentation_classes
+    jitter = jitter or JitterConfig()
     try:
         model = models.load_segmentation_unet(ckpt)
     except FileNotFoundError as e:
@@ -1347,6 +1058,7 @@ def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
     import torch
     import models
     import movilan
+    from house.samples import class_labels, perception_frames
     model = models.load_segmentation_unet(ckpt)
     classes = model.cfg.classes
     palette = np.random.default_rng(12).integers(40, 256, (len(classes), 3)).astype(np.uint8)
@@ -1387,6 +1099,7 @@ def eval_colour_lookup(split: str = "unseen", n: int = 240, seed: int = 0, look:
     most often with that colour in n_train frames of the training rooms, scored on n frames of
     rooms(split). A colour the training frames never showed is read as the most frequent type there."""
     import numpy as np
+    from house.samples import perception_frames
     t0 = time.perf_counter()
 
     def bins_and_types(frame, index):
@@ -1432,32 +1145,6 @@ def print_colour_lookup_report(m: dict) -> None:
 # with no simulator (sentence i against the sub-goal whose high_idx is i, NoOp left out)
 # ---------------------------------------------------------------------------------------
 
-def read_trajectories(path: Path) -> list[dict]:
-    """ALFRED traj_data records from a .jsonl / .jsonl.gz file or a json_2.1.0-style directory."""
-    import gzip
-    path = Path(path)
-    if path.is_dir():
-        return [json.loads(p.read_text()) for p in sorted(path.rglob("traj_data.json"))]
-    opener = gzip.open if path.suffix == ".gz" else open
-    with opener(path, "rt") as f:
-        return [json.loads(line) for line in f if line.strip()]
-
-
-def trajectory_room(traj: dict) -> int:
-    from house.config import room_number
-    return room_number(traj["scene"]["floor_plan"])
-
-
-def gold_subgoals(traj: dict) -> list[tuple[str, list[str]]]:
-    """(sub-goal type, lowercase args) per high_idx, NoOp and End left out."""
-    out = {}
-    for h in traj["plan"]["high_pddl"]:
-        a = h["discrete_action"]
-        if a["action"] != "NoOp":
-            out[h["high_idx"]] = (a["action"], [x.lower() for x in a["args"]])
-    return [out[i] for i in sorted(out)]
-
-
 MANIPULATION = ("PickupObject", "PutObject", "ToggleObject", "HeatObject", "CoolObject", "CleanObject", "SliceObject")
 
 
@@ -1479,6 +1166,7 @@ def eval_language(trajs: list[dict], model, tokenizer, graph, raw: bool = False,
     """Every annotation of every trajectory through the parser and the rule tree, scored per sentence."""
     import collections
     import planner
+    from house.alfred import gold_subgoals
     cfg = cfg or planner.PlannerConfig()
     t0 = time.perf_counter()
     texts = sorted({s for t in trajs for a in t["turk_annotations"]["anns"] for s in [a["task_desc"], *a["high_descs"]]})
@@ -1562,6 +1250,7 @@ def slot_data_overlap(trajs: list[dict], slot_dir: Path = SLOT_DATA) -> dict:
     Empty when the slot data is not there."""
     if not (Path(slot_dir) / "train" / "seq.in").exists():
         return {}
+    from models import read_slot_split
     trained = {sentence_words(" ".join(ex.words)) for split in ("train", "dev")
                if (Path(slot_dir) / split / "seq.in").exists() for ex in read_slot_split(Path(slot_dir), split)}
     sentences = [sentence_words(d) for t in trajs for a in t.get("turk_annotations", {}).get("anns", [])
@@ -1636,6 +1325,7 @@ def run_language_only(episodes: Path, lang_ckpt: Path, graph_path: Path | None, 
             raise SystemExit(f"eval.py: --graph {graph_path} does not exist; make it with `python train.py graph` "
                              "(or pass --no-graph)")
         graph = planner.load_graph(graph_path)
+    from house.alfred import read_trajectories, trajectory_room
     trajs = read_trajectories(episodes)
     if room_split != "all":
         from house.config import rooms
@@ -1941,7 +1631,8 @@ def main() -> int:
                         "DEV_SEED / TEST_SEED); --sample and the other jobs: their random seed (default: 0)")
     p.add_argument("--size", type=positive_int, default=300, help="frame width and height (default: %(default)s)")
     p.add_argument("--n", type=positive_int, default=None,
-                   help="default job: how many episodes of the embedded benchmark (default: 28, 4 per task type); "
+                   help="the agent's generated benchmark: how many episodes, a multiple of 7 (default: 56, 8 per task "
+                        "type); "
                         "--mapping: how many panoramas (default: 60); --perception: how many frames (default: 240)")
     p.add_argument("--slots", type=Path, metavar="DIR",
                    help="slot data in the MoViLan/JointBERT layout ({train,dev,test}/seq.in, "

@@ -705,6 +705,125 @@ def parse(model: JointBert, tokenizer: WordPieceTokenizer, sentences: list[str],
     return out
 
 
+# ---------------------------------------------------------------------------------------
+# The JointBERT's data and its figures, beside the model that train.py lang fits and eval.py --slots
+# scores. Slot-labelled sentences in the MoViLan / JointBERT layout (house/instructions.py writes it):
+#   DIR/{train,dev,test}/seq.in   one whitespace-tokenised sentence per line
+#   DIR/{train,dev,test}/seq.out  one plain (not BIO) slot label per word
+#   DIR/{train,dev,test}/label    one intent per line
+# ---------------------------------------------------------------------------------------
+
+class SlotExample(NamedTuple):
+    words: list[str]
+    slots: list[str]
+    intent: str
+
+
+def _lines(path: Path) -> tuple[list[str], int, int]:
+    """Lines without trailing whitespace or trailing blank lines; also how many of each were cut."""
+    raw = path.read_text(encoding="utf-8").split("\n")
+    lines = [line.rstrip() for line in raw]
+    n_trailing_spaces = sum(line != raw_line for line, raw_line in zip(lines, raw))
+    n_blank_tail = 0
+    while lines and lines[-1] == "":
+        lines.pop()
+        n_blank_tail += 1
+    return lines, n_trailing_spaces, max(0, n_blank_tail - 1)  # one final "\n" is normal
+
+
+def read_slot_split(root: Path, split: str) -> list[SlotExample]:
+    """Sentences of one split. Copes with the MoViLan corpus' quirks and says so in one line."""
+    d = Path(root) / split
+    files = {name: _lines(d / name) for name in ("seq.in", "seq.out", "label")}
+    seq_in, seq_out, label = (files[name][0] for name in ("seq.in", "seq.out", "label"))
+    if not len(seq_in) == len(seq_out) == len(label):
+        raise ValueError(f"{d}: seq.in, seq.out and label have {len(seq_in)}, {len(seq_out)} "
+                         f"and {len(label)} non-blank-ending lines; they must match line by line")
+    examples, n_empty, n_misaligned = [], 0, 0
+    for words, slots, intent in zip(seq_in, seq_out, label):
+        words, slots = words.split(), slots.split()
+        if not words:
+            n_empty += 1
+        elif len(words) != len(slots):
+            n_misaligned += 1
+        else:
+            examples.append(SlotExample(words, slots, intent.strip()))
+    notes = [f"dropped {files[n][2]} extra blank lines at the end of {n}"
+             for n in files if files[n][2]]
+    n_spaces = sum(files[n][1] for n in files)
+    if n_spaces:
+        notes.append(f"stripped trailing spaces on {n_spaces} lines")
+    if n_empty:
+        notes.append(f"skipped {n_empty} blank sentences")
+    if n_misaligned:
+        notes.append(f"skipped {n_misaligned} sentences whose word and label counts differ")
+    if notes:
+        print(f"{d}: {len(examples)} sentences; " + "; ".join(notes))
+    return examples
+
+
+# ---------------------------------------------------------------------------------------
+# Metrics. A slot span is a maximal run of consecutive words with the same non-O label
+# (the labels are plain, not BIO); a predicted span counts only if its start, end and
+# label all match a gold span, as in conlleval.
+# ---------------------------------------------------------------------------------------
+
+def slot_spans(labels: list[str]) -> list[tuple[int, int, str]]:
+    """['O', 'target_obj', 'target_obj', 'O'] -> [(1, 3, 'target_obj')] (end exclusive)."""
+    spans, i = [], 0
+    while i < len(labels):
+        if labels[i] == "O":
+            i += 1
+            continue
+        j = i
+        while j < len(labels) and labels[j] == labels[i]:
+            j += 1
+        spans.append((i, j, labels[i]))
+        i = j
+    return spans
+
+
+def _prf(tp: int, n_pred: int, n_gold: int) -> dict:
+    p = tp / n_pred if n_pred else 0.0
+    r = tp / n_gold if n_gold else 0.0
+    return {"precision": p, "recall": r, "f1": 2 * p * r / (p + r) if p + r else 0.0}
+
+
+def slot_metrics(gold: list[list[str]], pred: list[list[str]]) -> dict:
+    """Micro precision / recall / F1 over spans, overall and per label."""
+    tp, n_pred, n_gold = {}, {}, {}
+    for g, p in zip(gold, pred):
+        g_spans, p_spans = set(slot_spans(g)), set(slot_spans(p))
+        for _, _, lab in g_spans:
+            n_gold[lab] = n_gold.get(lab, 0) + 1
+        for _, _, lab in p_spans:
+            n_pred[lab] = n_pred.get(lab, 0) + 1
+        for _, _, lab in g_spans & p_spans:
+            tp[lab] = tp.get(lab, 0) + 1
+    per_label = {lab: {**_prf(tp.get(lab, 0), n_pred.get(lab, 0), n_gold.get(lab, 0)),
+                       "support": n_gold.get(lab, 0)}
+                 for lab in sorted(set(n_gold) | set(n_pred))}
+    return {**_prf(sum(tp.values()), sum(n_pred.values()), sum(n_gold.values())),
+            "per_label": per_label}
+
+
+def evaluate_examples(model: JointBert, tokenizer: WordPieceTokenizer, examples: list[SlotExample]) -> dict:
+    """Parse the examples' sentences and score them against their gold labels."""
+    model.eval()
+    parses = parse(model, tokenizer, [" ".join(ex.words) for ex in examples])
+    # A truncated sentence has fewer predicted slots than words: the rest count as "O".
+    pred = [p.slots + ["O"] * (len(ex.words) - len(p.slots)) for p, ex in zip(parses, examples)]
+    slots = slot_metrics([ex.slots for ex in examples], pred)
+    intent_ok = [p.intent == ex.intent for p, ex in zip(parses, examples)]
+    exact = [ok and s == ex.slots for ok, s, ex in zip(intent_ok, pred, examples)]
+    n = max(1, len(examples))
+    return {"n_sentences": len(examples),
+            "intent_accuracy": sum(intent_ok) / n,
+            "slot_precision": slots["precision"], "slot_recall": slots["recall"],
+            "slot_f1": slots["f1"], "exact_match": sum(exact) / n,
+            "per_label": slots["per_label"]}
+
+
 # =============================================================================================
 # Mapping (MoViLan module 1): the dense-adjacency graph convolution network of Algorithm 1
 # (supplementary), which turns the approximate bird's-eye-view projection into a clean map.

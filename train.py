@@ -21,11 +21,10 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 
-from eval import SlotExample, evaluate_examples, read_slot_split
 from models import (BERT_LINEARS, FINETUNE_MODES, DenseGCNConfig, JointBertConfig, SegmentationUNetConfig,
                     WordPieceTokenizer, encode_words, joint_loss, lang_checkpoint, load_joint_bert, pretrained_files,
                     pretrained_joint_bert)
-from models import LingUNetConfig
+from models import LingUNetConfig, SlotExample, evaluate_examples, read_slot_split
 from movilan import DEFAULT_IMAGE_BANK
 
 from house.cli import add_debug_flag, atomic_write, check_output_path, cli_errors, natural_int, positive_int
@@ -243,8 +242,8 @@ GCN_DATA_VERSION = 2
 def gcn_data(cfg: GCNTrainConfig, map_cfg, cache: Path) -> dict:
     """(projection, truth) pairs cached in one .npz per (samples, seed, grid) under `cache`."""
     import numpy as np
-    from eval import map_samples
     import movilan
+    from house.samples import map_samples
     path = Path(cache) / f"gcn_{cfg.samples}_{cfg.data_seed}_{map_cfg.size}_v{GCN_DATA_VERSION}.npz"
     if path.exists():
         data = dict(np.load(path))
@@ -252,7 +251,9 @@ def gcn_data(cfg: GCNTrainConfig, map_cfg, cache: Path) -> dict:
             print(f"data: {len(data['p'])} cached panoramas from {path}", flush=True)
             return data
     print(f"data: rendering {cfg.samples} panoramas in the training rooms -> {path}", flush=True)
-    rows = list(map_samples("training", cfg.samples, cfg.data_seed, map_cfg, progress=max(cfg.samples // 10, 1)))
+    rows = list(map_samples("training", cfg.samples, cfg.data_seed, map_cfg.size, movilan.TARGET_SIZE_GROUPS,
+                            lambda views, target: movilan.project_panorama(views, target, map_cfg),
+                            progress=max(cfg.samples // 10, 1)))
     groups = {"big": 0, "medium": 1, "small": 2}
     data = {"p": np.stack([r["p"] for r in rows]).astype(np.float16),
             "truth": np.stack([r["truth"] for r in rows]).astype(np.int8),
@@ -353,10 +354,10 @@ class SegTrainConfig:
     buffer: int = 2500        # frames kept (encoder maps in fp16): each is trained on ~batch/new times
     lr: float = 5e-3          # AdamW, decayed linearly to 0 over steps or minutes, whichever ends first
     weight_decay: float = 1e-4
-    jitter_p: float = 0.5     # share of frames drawn with appearance jitter (eval.JitterConfig)
+    jitter_p: float = 0.5     # share of frames drawn with appearance jitter (house.samples.JitterConfig)
     frames_per_layout: int = 6  # frames rendered per random object placement
     points: int = 1024        # half-resolution pixels scored per frame: half uniform, half class-balanced
-    aim_p: float = 0.5        # share of frames aimed at a pickupable object (eval.perception_frames)
+    aim_p: float = 0.5        # share of frames aimed at a pickupable object (house.samples.perception_frames)
     dev_frames: int = 40      # frames of rooms('dev') scored at the end (pixel accuracy, mIoU)
     frame_size: int = 0       # frame side; 0: ALFRED's 300 (smaller for smoke tests)
     seed: int = 0
@@ -374,7 +375,7 @@ def render_into(buffer: SegBuffer, model, frames, classes, rng, cfg: SegTrainCon
     """Render cfg.new_frames frames (jittered with probability cfg.jitter_p), encode them in one
     batch and put them in free slots of the buffer, or over random old ones once it is full."""
     import numpy as np
-    from eval import appearance_jitter, class_labels
+    from house.samples import appearance_jitter, class_labels
     rgbs, labels = [], []
     for _ in range(cfg.new_frames):
         f = next(frames)
@@ -408,7 +409,7 @@ def sample_points(labels: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Ten
 def seg_dev_scores(model, classes, cfg: SegTrainConfig) -> dict:
     """Pixel accuracy and mIoU (classes present) on cfg.dev_frames frames of rooms('dev'), plain and jittered."""
     import numpy as np
-    from eval import appearance_jitter, class_labels, perception_frames
+    from house.samples import appearance_jitter, class_labels, perception_frames
     k = len(classes)
     conf = {"plain": np.zeros(k * k, np.int64), "jitter": np.zeros(k * k, np.int64)}
     rng = np.random.default_rng(cfg.seed)
@@ -431,7 +432,7 @@ def seg_dev_scores(model, classes, cfg: SegTrainConfig) -> dict:
 
 def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> dict:
     import numpy as np
-    from eval import perception_frames, segmentation_classes
+    from house.samples import perception_frames, segmentation_classes
     from models import SegmentationUNet, load_efficientnet_lite0
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -799,7 +800,7 @@ def mine_graph(trajs: list, model, tokenizer, cfg: GraphConfig, similarity=None,
     import collections
     import random
     import planner
-    from eval import gold_subgoals
+    from house.alfred import gold_subgoals
     from house.config import room_number
     similarity = similarity or planner.similarity
     types = planner.house_types()
@@ -897,7 +898,7 @@ def mine_graph(trajs: list, model, tokenizer, cfg: GraphConfig, similarity=None,
 
 def train_graph(episodes: Path, lang_ckpt: Path, out: Path, cfg: GraphConfig, parses=None) -> dict:
     import models
-    from eval import read_trajectories, trajectory_room
+    from house.alfred import read_trajectories, trajectory_room
     from house.config import rooms
     keep = set(rooms("training"))
     trajs = [t for t in read_trajectories(episodes) if trajectory_room(t) in keep]

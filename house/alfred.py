@@ -347,6 +347,33 @@ def fixed_sample(episodes, n, seed=0):
 
 
 # ---------------------------------------------------------------------------------------------
+# Raw traj_data records, for the jobs that read the annotations and plans without restoring an
+# episode (eval.py --language-only, train.py graph)
+def read_trajectories(path: Path) -> list[dict]:
+    """ALFRED traj_data records from a .jsonl / .jsonl.gz file or a json_2.1.0-style directory."""
+    path = Path(path)
+    if path.is_dir():
+        return [json.loads(p.read_text()) for p in sorted(path.rglob("traj_data.json"))]
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt") as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def trajectory_room(traj: dict) -> int:
+    return config.room_number(traj["scene"]["floor_plan"])
+
+
+def gold_subgoals(traj: dict) -> list[tuple[str, list[str]]]:
+    """(sub-goal type, lowercase args) per high_idx, NoOp and End left out."""
+    out = {}
+    for h in traj["plan"]["high_pddl"]:
+        a = h["discrete_action"]
+        if a["action"] != "NoOp":
+            out[h["high_idx"]] = (a["action"], [x.lower() for x in a["args"]])
+    return [out[i] for i in sorted(out)]
+
+
+# ---------------------------------------------------------------------------------------------
 # THOR objectIds: 'Type|+xx.xx|+yy.yy|+zz.zz' from the position where the object was created
 def thor_coordinate(value):
     """One coordinate of a THOR objectId: 2.6856 -> '+02.69', -1.965 -> '-01.97', -0.004 -> '00.00'.

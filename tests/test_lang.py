@@ -16,10 +16,9 @@ import torch
 import torch.nn.functional as F
 
 import models
-from eval import read_slot_split, slot_metrics, slot_spans
-from models import (BertConfig, BertModel, JointBert, JointBertConfig, LoRALinear, WordPieceTokenizer,
-                    basic_tokenize, encode_words, lang_checkpoint, load_joint_bert,
-                    load_pretrained_bert, parse, read_safetensors)
+from models import (BertConfig, BertModel, JointBert, JointBertConfig, LoRALinear, SlotExample, WordPieceTokenizer,
+                    basic_tokenize, encode_words, evaluate_examples, lang_checkpoint, load_joint_bert,
+                    load_pretrained_bert, parse, read_safetensors, read_slot_split, slot_metrics, slot_spans)
 
 ROOT = Path(__file__).resolve().parents[1]
 MOVILAN_SLOTS_DIR = ROOT.parent / "shared" / "data" / "movilan_slots"
@@ -252,7 +251,6 @@ def test_misspelt_labels_are_repaired_or_left_out(capsys):
 
 
 def models_example(words, slots, intent="n_navigation"):
-    from eval import SlotExample
     return SlotExample(words, slots, intent)
 
 
@@ -508,7 +506,6 @@ def test_shipped_checkpoint_describes_itself():
 @needs_minilm
 @pytest.mark.skipif(not (MOVILAN_SLOTS_DIR / "test" / "seq.in").exists(), reason="../shared/data/movilan_slots absent")
 def test_shipped_checkpoint_scores_what_it_stores():
-    from eval import evaluate_examples
     torch.set_num_threads(1)
     model, tok = load_joint_bert(SHIPPED)
     scores = evaluate_examples(model, tok, read_slot_split(MOVILAN_SLOTS_DIR, "test"))

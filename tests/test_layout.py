@@ -46,6 +46,13 @@ def test_only_the_jobs_import_the_house():
             assert path.name in ("eval.py", "train.py", "bench.py"), path.name
 
 
+def test_training_never_imports_the_evaluation():
+    """train.py takes its data from house/ and models.py: changing an evaluation job never changes what
+    a module is trained on."""
+    found = imported_modules(ROOT / "train.py") & {"eval", "bench"}
+    assert not found, f"train.py imports {found}"
+
+
 def test_tests_do_not_edit_sys_path():
     for path in (ROOT / "tests").glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):

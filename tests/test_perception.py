@@ -181,7 +181,7 @@ def test_keep_freed_memory_takes_effect_on_glibc():
 def test_aimed_pose_faces_the_object_from_reach():
     import random
     import numpy as np
-    from eval import aimed_pose
+    from house.samples import aimed_pose
     grid = np.array([(x * 0.25, z * 0.25) for x in range(-12, 13) for z in range(-12, 13)])
     rng = random.Random(0)
     horizons = list(range(-30, 61, 15))
