@@ -395,12 +395,20 @@ def mapping_figures(out_dir: Path, samples, refined, split, seed, cfg) -> list[s
 
 
 # ---------------------------------------------------------------------------------------
-# The MoViLan agent on episodes (issue 15): the episode loop (ALFRED's eval_task.py), the ablation
-# rows, sub-goal evaluation (Table 2), shards and merges, and the one-instruction run.
+# The MoViLan agent on episodes: the episode loop (ALFRED's eval_task.py), the ablation rows,
+# sub-goal evaluation (Table 2), shards and merges, and the one-instruction run.
 # ---------------------------------------------------------------------------------------
-ROWS = ("MoViLan", "MoViLan + PerfectMap", "MoViLan + GTSeg", "MoViLan (projection only)",
-        "MoViLan + GTSeg + PerfectMap")
-DEFAULT_ROWS = ROWS[:2]
+ROWS = {
+    "MoViLan":                      {"policy": "movilan", "segmentation": "learned", "map": "gcn"},
+    "MoViLan + PerfectMap":         {"policy": "movilan", "segmentation": "learned", "map": "true"},
+    "MoViLan + GTSeg":              {"policy": "movilan", "segmentation": "ground truth", "map": "gcn"},
+    "MoViLan (projection only)":    {"policy": "movilan", "segmentation": "learned", "map": "projection"},
+    "MoViLan + GTSeg + PerfectMap": {"policy": "movilan", "segmentation": "ground truth", "map": "true"},
+}
+"""Each ablation row by what it changes: the policy, where the instance segmentation comes from (the
+learned U-Net, or the ground truth's anonymous instances) and the map the agent plans on (the GCN's, the
+projection alone, or the true egocentric window)."""
+DEFAULT_ROWS = ("MoViLan", "MoViLan + PerfectMap")
 """The rows `python eval.py` prints (the paper's Table 1: the agent and its + PerfectMap ablation); the
 others come with --rows: + GTSeg, the projection-only map, and both ground-truth stand-ins at once (what
 the behaviours and the planner alone reach)."""
@@ -408,8 +416,6 @@ PAPER_DESCRIPTION = "ALFRED tests_unseen, human instructions, Unity AI2-THOR"
 """What the paper's Table 1 and 2 figures were measured on (printed beside ours, which differ)."""
 PAPER_TABLE1 = {"MoViLan": {"success_rate": 0.37, "goal_condition_rate": 0.45},
                 "MoViLan + PerfectMap": {"success_rate": 0.60, "goal_condition_rate": 0.72}}
-SUBGOAL_TYPES = ("GotoLocation", "PickupObject", "PutObject", "ToggleObject", "HeatObject", "CoolObject",
-                 "CleanObject", "SliceObject")
 PAPER_TABLE2 = {}   # the paper's sub-goal figures are not in the text this repository was built from
 CHECKPOINTS = ROOT / "checkpoints"
 
@@ -464,10 +470,8 @@ TRAIN_COMMANDS = {"lang.pt": LANG_COMMAND, "graph.json": "python train.py graph"
 
 
 def row_flags(row):
-    """What an ablation row's name asks for: ground-truth segmentation (+ GTSeg), the true map
-    (+ PerfectMap), or the projection without the GCN."""
-    return {"gt_seg": "GTSeg" in row, "true_map": row.endswith("PerfectMap"),
-            "projection_only": row == "MoViLan (projection only)"}
+    """An ablation row's flags (ROWS): a copy, which a test may change."""
+    return dict(ROWS[row])
 
 
 def row_checkpoints(row, parse="language", lang_ckpt=None, graph=None, checkpoints=None):
@@ -480,9 +484,9 @@ def row_checkpoints(row, parse="language", lang_ckpt=None, graph=None, checkpoin
         need["lang.pt"] = Path(lang_ckpt or folder / "lang.pt")
         if graph is not False:
             need["graph.json"] = Path(graph or folder / "graph.json")
-    if not (flags["true_map"] or flags["projection_only"]):
+    if flags["map"] == "gcn":
         need["gcn.pt"] = folder / "gcn.pt"
-    if not flags["gt_seg"]:
+    if flags["segmentation"] == "learned":
         need["seg.pt"] = folder / "seg.pt"
     need["lingunet.pt"] = folder / "lingunet.pt"
     return need
@@ -528,9 +532,9 @@ def observation_keys(flags):
     """The exact key set a row's agent is handed: + GTSeg adds the anonymous instances, + PerfectMap the
     true egocentric map."""
     keys = set(OBSERVATION_KEYS)
-    if flags["gt_seg"]:
+    if flags["segmentation"] == "ground truth":
         keys |= {"instances", "instance_types"}
-    if flags["true_map"]:
+    if flags["map"] == "true":
         keys.add("true_map")
     return frozenset(keys)
 
@@ -553,11 +557,11 @@ def observe(env, flags, failed_before):
     """What the agent is handed after a step (house.episode.agent_view), a failed mask made visible: a
     read-only Observation with exactly the row's keys (observation_keys)."""
     from house import episode as ep, maps
-    view = ep.agent_view(env.event, flags["gt_seg"])
+    view = ep.agent_view(env.event, flags["segmentation"] == "ground truth")
     if len(env.failed) > failed_before:
         view["lastActionSuccess"] = False
         view["errorMessage"] = ep.failure_reason(env.failed[-1][1])
-    if flags["true_map"]:
+    if flags["map"] == "true":
         view["true_map"] = maps.true_map(env.house, None, map_anchor(env.house))
     return ep.Observation(view)
 
@@ -837,8 +841,9 @@ def agent_results(records, rows, data, seconds, subgoal_records=()):
 
 
 def subgoal_rates(records):
+    import planner
     rates = {}
-    for kind in SUBGOAL_TYPES:
+    for kind in planner.SUBGOALS:
         mine = [r for r in records if r["subgoal"] == kind]
         if mine:
             rates[kind] = sum(r["success"] for r in mine) / len(mine)
@@ -1145,9 +1150,6 @@ def print_colour_lookup_report(m: dict) -> None:
 # with no simulator (sentence i against the sub-goal whose high_idx is i, NoOp left out)
 # ---------------------------------------------------------------------------------------
 
-MANIPULATION = ("PickupObject", "PutObject", "ToggleObject", "HeatObject", "CoolObject", "CleanObject", "SliceObject")
-
-
 def score_behaviour(behaviour, gold: tuple[str, list[str]]) -> dict:
     """Type, first-candidate and top-2 argument correctness of one sentence's behaviour."""
     import planner
@@ -1198,18 +1200,19 @@ def eval_language(trajs: list[dict], model, tokenizer, graph, raw: bool = False,
                         r["reason"] = b.note or "nothing doable"
                     r["sentence"] = descs[i]
                 rows.append(r)
-                right = right and r["type"] and (r["arg"] or r["gold"] not in MANIPULATION)
+                right = right and r["type"] and (r["arg"] or r["gold"] not in planner.MANIPULATIONS)
             episodes_right += right
     return language_metrics(rows, annotations, episodes_right, counts, parse_seconds, time.perf_counter() - t0)
 
 
 def language_metrics(rows, annotations, episodes_right, counts, parse_seconds, seconds) -> dict:
     import collections
+    import planner
 
     def rate(xs):
         return round(100.0 * sum(xs) / len(xs), 2) if xs else None
 
-    manip = [r for r in rows if r["gold"] in MANIPULATION]
+    manip = [r for r in rows if r["gold"] in planner.MANIPULATIONS]
     goto = [r for r in rows if r["gold"] == "GotoLocation"]
     per = {}
     for kind in sorted({r["gold"] for r in rows}):

@@ -829,9 +829,6 @@ def evaluate_examples(model: JointBert, tokenizer: WordPieceTokenizer, examples:
 # (supplementary), which turns the approximate bird's-eye-view projection into a clean map.
 # =============================================================================================
 
-MAP_CLASSES = ("unknown", "navigable", "target", "obstacle")
-
-
 @dataclass
 class DenseGCNConfig:
     size: int = 33

@@ -732,11 +732,11 @@ def ground(model, rgb, words, instances, instance_types, candidate_types, featur
 import copy
 from dataclasses import field, replace
 
+from planner import OPENABLE
+
 NAVIGATION = ("MoveAhead", "RotateLeft", "RotateRight", "LookUp", "LookDown")
 INTERACTIONS = ("PickupObject", "PutObject", "OpenObject", "CloseObject", "ToggleObjectOn", "ToggleObjectOff",
                 "SliceObject")
-OPENABLE = frozenset({"Fridge", "Microwave", "Cabinet", "Drawer", "Safe", "Box", "Laptop"})
-"""Receptacles the agent opens before it puts something in (ALFRED's 'put into a closed receptacle')."""
 CLOSED_CONTAINERS = frozenset({"Fridge", "Microwave", "Cabinet", "Drawer", "Safe"})
 """Closed receptacles a small object may hide in: opened one after another when a search finds nothing."""
 SINGLE_APPLIANCES = frozenset({"Fridge", "Microwave"})   # one per iTHOR kitchen

@@ -985,7 +985,9 @@ def load_graph(path):
 
 
 # --- compositions: a behaviour as the steps the agent takes (ALFRED's sub-goals) -------------
-OPENABLE = ("Fridge", "Microwave", "Cabinet", "Drawer", "Safe", "Box", "Laptop")
+OPENABLE = frozenset({"Fridge", "Microwave", "Cabinet", "Drawer", "Safe", "Box", "Laptop"})
+"""Receptacles opened before something is put in or taken out (ALFRED's 'put into a closed receptacle'):
+the planner's list when it has no graph, and the agent's before it puts something down."""
 
 
 def is_openable(type_name, graph=None):

@@ -10,10 +10,7 @@ Heat / Cool / Clean when the object of the PutObject two sub-goals later is in t
 cleaned set (Cool also needs it picked up again after the fridge is reopened).
 """
 
-from planner import HEADING_STEP, path_costs
-
-SUBGOAL_TYPES = ("GotoLocation", "PickupObject", "PutObject", "ToggleObject", "HeatObject", "CoolObject",
-                 "CleanObject", "SliceObject")
+from planner import HEADING_STEP, SUBGOALS, path_costs
 
 
 def discrete(episode, index):
@@ -29,7 +26,7 @@ def expert_prefix(episode, index):
 
 def evaluable(episode):
     """Indices of the sub-goals Table 2 scores (its eight types)."""
-    return [i for i in range(len(episode.plan["high_pddl"])) if discrete(episode, i)[0] in SUBGOAL_TYPES]
+    return [i for i in range(len(episode.plan["high_pddl"])) if discrete(episode, i)[0] in SUBGOALS]
 
 
 def _kind(object_id):

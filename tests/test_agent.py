@@ -70,7 +70,7 @@ def test_the_agent_reads_only_what_it_may_see(episode):
 
 def test_an_episode_succeeds_with_the_ground_truth_stand_ins(episode):
     agent, flags = E.load_agent("MoViLan + PerfectMap", "expert")
-    flags["gt_seg"] = True
+    flags["segmentation"] = "ground truth"
     record, memory, env = E.run_episode(agent, flags, episode, episode.annotations[0], "expert", max_steps=300)
     assert record["success"], memory.log
     assert env.failures < 10

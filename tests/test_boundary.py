@@ -51,9 +51,9 @@ def env():
 def test_observe_gives_exactly_the_rows_keys(env, row):
     view = E.observe(env, ROWS[row], 0)
     expected = {"rgb", "depth", "lastActionSuccess", "errorMessage"}
-    if "GTSeg" in row:
+    if ROWS[row]["segmentation"] == "ground truth":
         expected |= {"instances", "instance_types"}
-    if row.endswith("PerfectMap"):
+    if ROWS[row]["map"] == "true":
         expected.add("true_map")
     assert set(view) == expected
     assert set(dict(view)) == expected

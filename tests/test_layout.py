@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 
 import models
-from house import config, episode, instructions, scene, sim
+import movilan
+from house import config, episode, instructions, maps, scene, sim
 
 ROOT = Path(__file__).resolve().parents[1]
 HOUSE_MODULES = {p.stem for p in (ROOT / "house").glob("*.py")} - {"__init__"}
@@ -113,3 +114,10 @@ def test_room_splits_are_disjoint_and_complete():
 
 def test_slot_labels_are_written_once():
     assert models.MOVILAN_SLOTS == instructions.SLOT_LABELS
+
+
+def test_map_labels_are_numbered_alike_on_both_sides():
+    """The agent cannot import the house, so the true map of + PerfectMap (house/maps.py) and the agent's
+    map each name the paper's cell labels; they must agree."""
+    assert (maps.UNKNOWN, maps.NAVIGABLE, maps.TARGET, maps.OBSTACLE) == \
+        (movilan.UNKNOWN, movilan.NAVIGABLE, movilan.TARGET, movilan.OBSTACLE) == (0, 1, 2, 3)
