@@ -95,14 +95,14 @@ def bench_sim(look="plain"):
 
 def bench_alfred(n=42):
     """Episodes per minute: generating the embedded benchmark, and replaying expert plans (ALFRED's
-    valid_seen when ../shared/data is beside the checkout, else the generated episodes)."""
-    from house import alfred, episode, tasks
+    valid_seen when it is in DATA, house/config.py's data_root(), else the generated episodes)."""
+    from house import alfred, config, episode, tasks
     t = time.perf_counter()
     records = tasks.generate(n, "train", 0)
     print(f"generate_episodes: {60 * len(records) / (time.perf_counter() - t):.0f} episodes/min")
-    shared = Path(__file__).resolve().parent.parent / "shared" / "data" / "alfred" / "valid_seen.jsonl.gz"
-    if shared.exists():
-        episodes, _ = alfred.load_episodes(shared, quiet=True)
+    valid_seen = config.data_root() / "alfred" / "valid_seen.jsonl.gz"
+    if valid_seen.exists():
+        episodes, _ = alfred.load_episodes(valid_seen, quiet=True)
         episodes, source = alfred.fixed_sample(episodes, n, 0), "valid_seen"
     else:
         episodes = [alfred.episode_from_record(r, f"generated:{i}") for i, r in enumerate(records)]

@@ -7,13 +7,13 @@
         adds Table 2. --split test (the default): 56 episodes in ALFRED's 12 unseen rooms at TEST_SEED,
         run to report; --split dev: 56 episodes in the 8 dev rooms at DEV_SEED, where failures are traced
         and rules chosen (house/config.py).
-    python eval.py --episodes ../shared/data/alfred/valid_seen.jsonl.gz [--sample N] [--rooms dev] ...
+    python eval.py --episodes DATA/alfred/valid_seen.jsonl.gz [--sample N] [--rooms dev] ...
         the agent on ALFRED trajectories, every (trajectory, annotation) pair; --shard i/n runs one
         slice, --merge A.json B.json --out all.json recomputes every figure from the slices' records.
     python eval.py --scene FloorPlan301 --instruction "Pick up the alarm clock and turn on the lamp" [--gif a.gif]
         one instruction in one room from a random start: the parse, the behaviours, every action.
 
-    python eval.py --expert ../shared/data/alfred/valid_seen.jsonl.gz [--sample 500] [--out results.json]
+    python eval.py --expert DATA/alfred/valid_seen.jsonl.gz [--sample 500] [--out results.json]
         replays ALFRED's expert demonstrations (plan.low_actions) in the built-in house through the
         episode wrapper the agent uses; prints success rate, goal-condition rate, per task type, and
         the count of each failure cause. The summary counts every record read, skipped (with reasons) and
@@ -22,9 +22,11 @@
     python eval.py --perception [--n 240] [--out f.json] [--seg-figure docs/perception.png]
         the segmentation U-Net on frames of the unseen rooms (random poses, the generator's object
         placements), plain and with appearance jitter: mIoU, small-object mIoU, instance recall.
-    python eval.py --slots ../shared/data/movilan_slots [--split test] [--ckpt checkpoints/lang.pt] [--out results.json]
+    python eval.py --slots DATA/movilan_slots [--split test] [--ckpt checkpoints/lang.pt] [--out results.json]
         the language module: intent accuracy, slot precision/recall/F1 (conlleval-style spans),
         per-label F1 and sentence exact match.
+
+DATA is the data directory: --data-root DIR, else $MOVILAN_DATA, else DATA_ROOT (house/config.py).
 """
 import argparse
 import collections
@@ -38,9 +40,10 @@ from typing import NamedTuple
 
 from house.cli import (UsageError, add_debug_flag, check_output_path, cli_errors, natural_int, open_checkpoint,
                        positive_int, read_json, write_json)
+from house.config import DATA_ROOT, data_root
 
 ROOT = Path(__file__).resolve().parent
-LANG_COMMAND = "python train.py lang --slot-data ../shared/data/movilan_slots"
+LANG_COMMAND = "python train.py lang --slot-data DATA/movilan_slots"
 
 
 def eval_slots(slot_dir: Path, ckpt: Path, split: str = "test") -> dict:
@@ -1238,19 +1241,16 @@ def language_metrics(rows, annotations, episodes_right, counts, parse_seconds, s
             "parse_seconds": round(parse_seconds, 1), "seconds": round(seconds, 1)}
 
 
-SLOT_DATA = ROOT.parent / "shared" / "data" / "movilan_slots"
-"""Where `python train.py lang --slot-data` usually reads the MoViLan authors' labelled sentences."""
-
-
 def sentence_words(text: str) -> tuple:
     """A sentence as lower-case words, punctuation dropped: how two copies of one instruction compare."""
     return tuple("".join(c if c.isalnum() else " " for c in text.lower()).split())
 
 
-def slot_data_overlap(trajs: list[dict], slot_dir: Path = SLOT_DATA) -> dict:
+def slot_data_overlap(trajs: list[dict], slot_dir: Path) -> dict:
     """How many step sentences of `trajs` appear word for word among the sentences the language module
-    trains and stops on (the slot data's train and dev splits): sentences it may have learnt by heart.
-    Empty when the slot data is not there."""
+    trains and stops on (the slot data's train and dev splits in `slot_dir`, where `python train.py lang
+    --slot-data` usually reads them): sentences it may have learnt by heart. Empty when the slot data is
+    not there."""
     if not (Path(slot_dir) / "train" / "seq.in").exists():
         return {}
     from models import read_slot_split
@@ -1293,7 +1293,7 @@ def add_language_only_flags(p) -> None:
                         "sentence's behaviour against the aligned plan.high_pddl sub-goal")
     g.add_argument("--episodes", type=Path, metavar="PATH",
                    help="ALFRED trajectories (.jsonl[.gz] or json_2.1.0 directory), "
-                        "e.g. ../shared/data/alfred/valid_seen.jsonl.gz")
+                        "e.g. DATA/alfred/valid_seen.jsonl.gz")
     g.add_argument("--lang-ckpt", type=Path, help="language checkpoint (default: CHECKPOINTS/lang.pt)")
     g.add_argument("--graph", type=Path,
                    help="knowledge graph and name table written by `python train.py graph` "
@@ -1306,7 +1306,8 @@ def language_only_main(p, args) -> dict:
     if args.episodes is None:
         p.error("--language-only needs --episodes PATH")
     try:
-        m = run_language_only(args.episodes, args.lang_ckpt, None if args.no_graph else args.graph, args.rooms or "all", args.raw)
+        m = run_language_only(args.episodes, args.lang_ckpt, None if args.no_graph else args.graph, args.rooms or "all",
+                              args.raw, args.data_root / "movilan_slots")
     except SystemExit as e:
         print(e, file=sys.stderr)
         sys.exit(2)
@@ -1314,14 +1315,14 @@ def language_only_main(p, args) -> dict:
     return m
 
 
-def run_language_only(episodes: Path, lang_ckpt: Path, graph_path: Path | None, room_split: str, raw: bool) -> dict:
+def run_language_only(episodes: Path, lang_ckpt: Path, graph_path: Path | None, room_split: str, raw: bool,
+                      slot_dir: Path) -> dict:
     import models
     import planner
     if not Path(episodes).exists():
         raise SystemExit(f"eval.py: --episodes {episodes}: no such file or directory")
     if not Path(lang_ckpt).exists():
-        raise SystemExit(f"eval.py: --lang-ckpt {lang_ckpt} does not exist; make it with "
-                         "`python train.py lang --slot-data ../shared/data/movilan_slots`")
+        raise SystemExit(f"eval.py: --lang-ckpt {lang_ckpt} does not exist; make it with `{LANG_COMMAND}`")
     graph = None
     if graph_path is not None:
         if not Path(graph_path).exists():
@@ -1340,7 +1341,7 @@ def run_language_only(episodes: Path, lang_ckpt: Path, graph_path: Path | None, 
     m = eval_language(trajs, model, tokenizer, graph, raw=raw)
     return {"episodes_file": str(episodes), "rooms": room_split, "graph": str(graph_path), "raw": raw,
             "lang_ckpt": str(lang_ckpt), "trajectories": len(trajs), **m,
-            "slot_data_overlap": slot_data_overlap(trajs)}
+            "slot_data_overlap": slot_data_overlap(trajs, slot_dir)}
 
 
 def expert_exit_code(m: dict) -> int:
@@ -1626,7 +1627,7 @@ def main() -> int:
                     "(intent accuracy, slot F1, per-label F1, exact match).")
     p.add_argument("--expert", type=Path, metavar="PATH",
                    help="ALFRED episodes (json_2.1.0 directory, or .jsonl / .jsonl.gz) whose expert "
-                        "plans to replay, e.g. ../shared/data/alfred/valid_seen.jsonl.gz")
+                        "plans to replay, e.g. DATA/alfred/valid_seen.jsonl.gz")
     p.add_argument("--sample", type=natural_int, default=0, metavar="N",
                    help="with --expert or --episodes: a fixed sample of N trajectories (default: all)")
     p.add_argument("--seed", type=int, default=None,
@@ -1639,7 +1640,7 @@ def main() -> int:
                         "--mapping: how many panoramas (default: 60); --perception: how many frames (default: 240)")
     p.add_argument("--slots", type=Path, metavar="DIR",
                    help="slot data in the MoViLan/JointBERT layout ({train,dev,test}/seq.in, "
-                        "seq.out, label), e.g. ../shared/data/movilan_slots")
+                        "seq.out, label), e.g. DATA/movilan_slots")
     p.add_argument("--split", default=None, choices=["train", "dev", "test"],
                    help="the agent's generated benchmark: dev (8 train rooms held out: trace failures and choose "
                         "rules here) or test (ALFRED's 12 unseen rooms: report only); with --slots: which split "
@@ -1701,6 +1702,10 @@ def main() -> int:
                    help="list the agent records (row, task id, annotation) whose outcome or step count differ "
                         "between two result files; exits 1 when any do")
     p.add_argument("--threads", type=positive_int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--data-root", type=Path, metavar="DIR",
+                   help="DATA: where ALFRED's trajectories (DATA/alfred) and the MoViLan slot data "
+                        "(DATA/movilan_slots) lie, for the jobs that look there unasked (--language-only's "
+                        f"overlap with the slot data) (default: $MOVILAN_DATA, else {DATA_ROOT})")
     p.add_argument("--checkpoints", type=Path, default=CHECKPOINTS, metavar="DIR",
                    help="the agent's checkpoints (lang.pt, graph.json, gcn.pt, seg.pt, lingunet.pt); a row that "
                         "needs one that is missing stops with the command that makes it (default: %(default)s)")
@@ -1708,6 +1713,7 @@ def main() -> int:
     add_language_only_flags(p)
     add_agent_flags(p)
     args = p.parse_args()
+    args.data_root = data_root(args.data_root)
     if args.resume is not None:
         if args.slots is not None:
             p.error("--resume goes with --expert or the default job")

@@ -593,7 +593,7 @@ def pretrained_joint_bert(cfg: JointBertConfig, weights: Path | None = None) -> 
 # rebuilds the model from the stored config, the pip package's weights and that difference.
 # ---------------------------------------------------------------------------------------
 
-LANG_RECIPE = ("python train.py lang --slot-data ../shared/data/movilan_slots "
+LANG_RECIPE = ("python train.py lang --slot-data DATA/movilan_slots "
                "(the full recipe: README, Language understanding)")
 
 

@@ -1063,7 +1063,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     if not args.lang_ckpt.exists():
         print(f"planner.py: --lang-ckpt {args.lang_ckpt} does not exist; make it with "
-              "`python train.py lang --slot-data ../shared/data/movilan_slots`", file=sys.stderr)
+              "`python train.py lang --slot-data DATA/movilan_slots`", file=sys.stderr)
         return 2
     import models
     model, tokenizer = models.load_joint_bert(args.lang_ckpt)

@@ -1,6 +1,9 @@
 """Train MoViLan's modules, each on its own, one subcommand per module.
 
-    python train.py lang --slot-data ../shared/data/movilan_slots    # BERT intent + slots
+    python train.py lang --slot-data DATA/movilan_slots    # BERT intent + slots
+    python train.py graph [--data-root DATA]                 # the knowledge graph, from DATA/alfred/train.jsonl.gz
+
+DATA is the data directory: --data-root DIR, else $MOVILAN_DATA, else DATA_ROOT (house/config.py).
 
 Every run writes a self-describing checkpoint {"model", "config", "step", "metrics", ...}
 atomically (temporary file + os.replace).
@@ -28,6 +31,7 @@ from models import LingUNetConfig, SlotExample, evaluate_examples, read_slot_spl
 from movilan import DEFAULT_IMAGE_BANK
 
 from house.cli import add_debug_flag, atomic_write, check_output_path, cli_errors, natural_int, positive_int
+from house.config import DATA_ROOT, data_root
 
 ROOT = Path(__file__).resolve().parent
 
@@ -923,8 +927,10 @@ def add_graph_parser(sub) -> None:
                        description="Parse ALFRED train annotations of rooms('training') with the language module, "
                                    "align each sentence with its plan.high_pddl sub-goal, and write the name table "
                                    "(phrase -> house type counts) and the knowledge graph as JSON.")
-    g.add_argument("--episodes", type=Path, default=ROOT.parent / "shared" / "data" / "alfred" / "train.jsonl.gz",
-                   help="ALFRED train trajectories (default: %(default)s)")
+    g.add_argument("--data-root", type=Path, metavar="DIR",
+                   help=f"DATA, where ALFRED's trajectories lie (default: $MOVILAN_DATA, else {DATA_ROOT})")
+    g.add_argument("--episodes", type=Path,
+                   help="ALFRED train trajectories (default: DATA/alfred/train.jsonl.gz)")
     g.add_argument("--lang-ckpt", type=Path, default=ROOT / "checkpoints" / "lang.pt",
                    help="language checkpoint (default: %(default)s)")
     g.add_argument("--out", type=Path, default=ROOT / "checkpoints" / "graph.json",
@@ -938,9 +944,11 @@ def add_graph_parser(sub) -> None:
 
 
 def graph_main(args) -> int:
-    for flag, path, fix in (("--episodes", args.episodes, "see ../shared/data/README.md"),
+    data = data_root(args.data_root)
+    args.episodes = args.episodes or data / "alfred" / "train.jsonl.gz"
+    for flag, path, fix in (("--episodes", args.episodes, f"see {data / 'README.md'}"),
                             ("--lang-ckpt", args.lang_ckpt, "make it with `python train.py lang --slot-data "
-                                                            "../shared/data/movilan_slots`")):
+                                                            "DATA/movilan_slots`")):
         if not Path(path).exists():
             print(f"train.py graph: {flag} {path} does not exist; {fix}", file=sys.stderr)
             return 2

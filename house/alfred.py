@@ -2,7 +2,7 @@
 conditions and the benchmark's metrics, written from the facts of ALFRED's public code
 (askforalfred/alfred: gen/constants.py, env/thor_env.py, env/tasks.py, models/eval/eval_task.py).
 
-    episodes, skipped = load_episodes("../shared/data/alfred/valid_seen.jsonl.gz")
+    episodes, skipped = load_episodes(config.data_root() / "alfred" / "valid_seen.jsonl.gz")
     objects = restore_objects(episode, base_objects)          # base_objects: the room's THOR metadata
     satisfied, total = goal_conditions(episode, objects, TaskState(held="Apple|+00.10|+00.95|-01.20"))
     summary = summarize([episode_record(episode, satisfied, total, agent_steps=57), ...])

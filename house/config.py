@@ -1,9 +1,24 @@
-"""ALFRED's camera and the room splits, defined once for the episode wrapper and every training job.
+"""ALFRED's camera, the room splits and where the data lies, defined once for the episode wrapper and
+every job.
 
 The simulator's own defaults may move towards THOR's; ALFRED's settings live here and are passed
 explicitly (as ALFRED's `env/thor_env.py` passes them to THOR), so training data never changes with them.
 """
+import os
 from dataclasses import dataclass
+from pathlib import Path
+
+DATA_ROOT = Path(__file__).resolve().parents[2] / "shared" / "data"
+"""DATA, where the data the pip packages do not hold is looked for: ALFRED's trajectories in
+DATA/alfred/{train,valid_seen,valid_unseen}.jsonl.gz and the MoViLan authors' slot-labelled sentences in
+DATA/movilan_slots. The default is shared/data beside the checkout; data_root() reads the overrides."""
+DATA_ROOT_VARIABLE = "MOVILAN_DATA"
+
+
+def data_root(flag=None):
+    """DATA: the --data-root flag when given, else the environment variable MOVILAN_DATA when set, else
+    DATA_ROOT. The variable is read at each call, not at import, so that what a job or a test sets counts."""
+    return Path(flag or os.environ.get(DATA_ROOT_VARIABLE) or DATA_ROOT)
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ tasks.py runs the expert and leaves one note per sub-goal (what was done, to wha
 how the agent walked); annotate() turns the notes of an episode into one ALFRED turk annotation.
 
     python -m house.tasks export-slots gen_train.jsonl.gz --out gen_slots      # JointBERT layout
-    python -m house.instructions stats --alfred ../shared/data/alfred/train.jsonl.gz --generated gen_train.jsonl.gz
+    python -m house.instructions stats --alfred DATA/alfred/train.jsonl.gz --generated gen_train.jsonl.gz
 """
 import argparse
 import collections
@@ -22,7 +22,7 @@ from house.cli import add_debug_flag, atomic_write, cli_errors, positive_int
 
 # 4. Instructions with MoViLan's slot labels. Templates are written word by word; a word may carry a
 # label code after '/', a {slot} is filled with labelled words, anything else is labelled O. The
-# conventions follow ../shared/data/movilan_slots (majority label of each word there):
+# conventions follow DATA/movilan_slots (house/config.py; majority label of each word there):
 # - navigation verbs are action_navi, their directions and "towards", "over", "back", "across",
 #   "up" (walk up to) action_desc; "face" is target_rel; "one step", "a few steps", "a little" are
 #   action_intensity, but a bare "a" is O; the place walked to is target_obj (also "the room" in

@@ -4,14 +4,12 @@ import copy
 import gzip
 import importlib.util
 import json
-from pathlib import Path
 
 import pytest
-from house import alfred, episode, scene
+from house import alfred, config, episode, scene
 
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-VALID_SEEN = SHARED / "alfred" / "valid_seen.jsonl.gz"
+VALID_SEEN = config.data_root() / "alfred" / "valid_seen.jsonl.gz"
 
 
 def record(task_type="pick_and_place_simple", task_id="trial_T0", **pddl):
@@ -140,7 +138,7 @@ def test_resolve_object_id():
 @pytest.fixture(scope="module")
 def rooms():
     if not VALID_SEEN.exists() or importlib.util.find_spec("procthor") is None:
-        pytest.skip("../shared/data/alfred or the procthor data package is absent")
+        pytest.skip("DATA/alfred (house/config.py) or the procthor data package is absent")
     return {number: scene.scene_objects(f"FloorPlan{number}") for number in
             (int(name[len("FloorPlan"):]) for name in scene.scene_names())}
 
@@ -148,7 +146,7 @@ def rooms():
 @pytest.fixture(scope="module")
 def real_episodes():
     if not VALID_SEEN.exists():
-        pytest.skip("../shared/data/alfred is absent")
+        pytest.skip("DATA/alfred (house/config.py) is absent")
     episodes, skipped = alfred.load_episodes(VALID_SEEN, quiet=True)
     assert len(episodes) == 251 and not skipped
     return episodes

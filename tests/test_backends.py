@@ -9,11 +9,11 @@ import time
 from pathlib import Path
 
 import pytest
-from house import alfred, episode, tasks
+from house import alfred, config, episode, tasks
 from house.controller import SimExited, open_backend
 
 ROOT = Path(__file__).resolve().parents[1]
-VALID_SEEN = ROOT.parent / "shared" / "data" / "alfred" / "valid_seen.jsonl.gz"
+VALID_SEEN = config.data_root() / "alfred" / "valid_seen.jsonl.gz"
 SIZE = 120
 STATE_KEYS = ("objectId", "objectType", "position", "isOpen", "openness", "isToggled", "isDirty", "isPickedUp",
               "isSliced", "isFilledWithLiquid", "temperature", "parentReceptacles", "receptacleObjectIds", "visible")
@@ -21,7 +21,7 @@ STATE_KEYS = ("objectId", "objectType", "position", "isOpen", "openness", "isTog
 
 @pytest.fixture(scope="module")
 def episodes():
-    """Three episodes: from ALFRED's valid_seen when the shared data is there (one of them a cleaning
+    """Three episodes: from ALFRED's valid_seen when DATA holds it (one of them a cleaning
     task, restored with SetStateOfAllObjects), else generated ones."""
     if VALID_SEEN.exists():
         eps, _ = alfred.load_episodes(VALID_SEEN, quiet=True)

@@ -8,7 +8,7 @@ import pytest
 from house import alfred, config, episode, tasks
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared" / "data" / "alfred"
+ALFRED_DATA = config.data_root() / "alfred"
 
 
 def run(*args, timeout=300):
@@ -62,9 +62,9 @@ def test_compare_lists_the_records_that_differ(tmp_path):
     assert differ.returncode == 1 and "t1#0" in differ.stdout and "t2" not in differ.stdout
 
 
-@pytest.mark.skipif(not (SHARED / "valid_seen.jsonl.gz").exists(), reason="../shared/data/alfred absent")
+@pytest.mark.skipif(not (ALFRED_DATA / "valid_seen.jsonl.gz").exists(), reason="DATA/alfred absent (house/config.py)")
 def test_real_valid_seen_trajectory_replays_to_success():
-    episodes, _ = alfred.load_episodes(SHARED / "valid_seen.jsonl.gz", quiet=True)
+    episodes, _ = alfred.load_episodes(ALFRED_DATA / "valid_seen.jsonl.gz", quiet=True)
     ep = episodes[0]
     env = episode.EpisodeEnv(ep)
     for a in ep.plan["low_actions"]:
@@ -75,10 +75,10 @@ def test_real_valid_seen_trajectory_replays_to_success():
     assert env.steps == ep.expert_length
 
 
-@pytest.mark.skipif(not (SHARED / "valid_seen.jsonl.gz").exists(), reason="../shared/data/alfred absent")
+@pytest.mark.skipif(not (ALFRED_DATA / "valid_seen.jsonl.gz").exists(), reason="DATA/alfred absent (house/config.py)")
 def test_expert_mode_writes_stable_keys(tmp_path):
     out = tmp_path / "expert.json"
-    p = run("eval.py", "--expert", str(SHARED / "valid_seen.jsonl.gz"), "--sample", "2", "--out", str(out))
+    p = run("eval.py", "--expert", str(ALFRED_DATA / "valid_seen.jsonl.gz"), "--sample", "2", "--out", str(out))
     assert p.returncode == 0, p.stderr
     m = json.loads(out.read_text())
     for key in ("success_rate", "goal_condition_rate", "per_type", "failures"):

@@ -112,6 +112,22 @@ def test_room_splits_are_disjoint_and_complete():
     assert {n // 100 for n in dev} == {0, 2, 3, 4} and config.room_number("FloorPlan215_physics") == 215
 
 
+def test_data_root_is_the_flag_then_the_variable_then_beside_the_checkout(monkeypatch, tmp_path):
+    monkeypatch.delenv("MOVILAN_DATA", raising=False)
+    assert config.data_root() == config.DATA_ROOT == ROOT.parent / "shared" / "data"
+    monkeypatch.setenv("MOVILAN_DATA", str(tmp_path))
+    assert config.data_root() == tmp_path
+    assert config.data_root(tmp_path / "flag") == tmp_path / "flag"
+
+
+def test_the_data_directory_is_spelled_only_in_the_config():
+    here = Path(__file__).resolve()
+    for path in [*ROOT.glob("*.py"), *ROOT.glob("house/*.py"), *ROOT.glob("tests/*.py")]:
+        if path.resolve() not in (here, ROOT / "house" / "config.py"):
+            text = path.read_text()
+            assert '"shared" / "data"' not in text and "shared/data" not in text, path.name
+
+
 def test_slot_labels_are_written_once():
     assert models.MOVILAN_SLOTS == instructions.SLOT_LABELS
 

@@ -9,10 +9,11 @@ from pathlib import Path
 import pytest
 
 import planner
+from house import config
 from models import Parse
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared" / "data" / "alfred"
+ALFRED_DATA = config.data_root() / "alfred"
 
 
 def P(text, slots, intent="n_navigation"):
@@ -189,9 +190,9 @@ def run(*args, timeout=300):
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.mark.skipif(not (SHARED / "valid_seen.jsonl.gz").exists(), reason="../shared/data/alfred absent")
+@pytest.mark.skipif(not (ALFRED_DATA / "valid_seen.jsonl.gz").exists(), reason="DATA/alfred absent (house/config.py)")
 def test_language_only_on_two_episodes_writes_json(tmp_path, tiny_lang_ckpt):
-    with gzip.open(SHARED / "valid_seen.jsonl.gz", "rt") as f:
+    with gzip.open(ALFRED_DATA / "valid_seen.jsonl.gz", "rt") as f:
         lines = [next(f), next(f)]
     short = json.loads(lines[1])
     short["turk_annotations"]["anns"][0]["high_descs"] = short["turk_annotations"]["anns"][0]["high_descs"][:1] + ["", "?!"]
