@@ -248,9 +248,10 @@ def rss_mb():
 
 
 def bench_soak(episodes=1000, every=100, size=300, split="unseen"):
-    """Memory over a long evaluation (issue 10): `episodes` generated episodes (blocks of `every`, block
-    k generated with seed k, in ALFRED's unseen rooms) replayed by the expert through the episode
-    wrapper at size x size, resident memory printed at the start, after every block and at the end."""
+    """Memory over a long evaluation: `episodes` generated episodes (blocks of `every`, block k generated
+    with seed k, in ALFRED's unseen rooms) replayed by the expert through the episode wrapper at size x
+    size, resident memory printed at the start, after every block and at the end (a leak shows as growth
+    from block to block)."""
     from house import alfred, episode, tasks
     t0, done, failed, first = time.perf_counter(), 0, 0, None
     print(f"soak_rss_start: {rss_mb():.0f} MB", flush=True)

@@ -1478,7 +1478,7 @@ def add_agent_flags(p):
     g.add_argument("--gif", type=Path, help="one instruction: write the episode's frames here")
 
 
-# Grounding (issue 13): LingUNet's choice among 2+ instances of the target's type in view, on
+# Grounding: LingUNet's choice among 2+ instances of the target's type in view, on
 # expressions generated in unseen-room frames (house/grounding_data.py), with the ground-truth
 # instance masks (the figure measures the grounding, not the segmentation under it). A LingUNet
 # that reads the segmentation's classes gets the U-Net's (checkpoints/seg.pt), as the agent would.

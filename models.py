@@ -899,7 +899,7 @@ class DenseGCN(nn.Module):
     navigable, target, obstacle, trained with NLLLoss. `forward(x, dense=True)` runs the paper's
     dense product (A + I) H with the N x N adjacency (2 N^2 C flops a layer: 0.7 GFLOP a panorama
     at s = 33 and 12 layers of 24); the default computes the same sums as the cross-shaped
-    convolution (5 N C adds, ~400x fewer), so that training and mapping fit the issue's time budgets
+    convolution (5 N C adds, ~400x fewer), so that training and mapping take minutes on a CPU
     (the network is then ~5x faster: its MLPs remain). A + I is built on
     first use of the dense path and never stored in checkpoints (4.7 MB of zeros and ones)."""
 

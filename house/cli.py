@@ -1,4 +1,4 @@
-"""What every command line of the project shares (issue 10): output paths checked before the work,
+"""What every command line of the project shares: output paths checked before the work,
 atomic writes with ordinary permissions, one-line errors with exit code 2, Ctrl-C / SIGTERM as an
 exception the job can answer by writing its partial results.
 

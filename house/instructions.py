@@ -1,5 +1,5 @@
 """Human-like instructions for the generated episodes, with a MoViLan slot label per word and an
-intent per sentence (issue 4, step 3), their JointBERT export, and the realism figures that compare
+intent per sentence, their JointBERT export, and the realism figures that compare
 them with ALFRED's human annotations.
 
 tasks.py runs the expert and leaves one note per sub-goal (what was done, to what, from where, and

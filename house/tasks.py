@@ -1,5 +1,5 @@
 """The embedded benchmark: ALFRED-style episodes generated in the built-in house, with expert plans
-and human-like, word-labelled instructions (issue 4).
+and human-like, word-labelled instructions.
 
 ALFRED (Shridhar et al. 2020, askforalfred/alfred gen/) samples a task, re-places the room's
 pickupable objects at random, plans with an expert and has people describe the plan. Here:

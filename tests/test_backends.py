@@ -1,4 +1,4 @@
-"""One code path for the built-in house and Unity AI2-THOR (issue 16): ALFRED episodes restored with
+"""One code path for the built-in house and Unity AI2-THOR: ALFRED episodes restored with
 THOR's own actions through the real ai2thor Controller give what the in-process house gives."""
 import copy
 import os

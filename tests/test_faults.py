@@ -1,4 +1,4 @@
-"""Bad actions and a dying simulator (issue 10, items 3 and 4): finite arguments, validated camera
+"""Bad actions and a dying simulator: finite arguments, validated camera
 settings, exceptions inside an action, a killed child, a failed Controller start."""
 import json
 import os

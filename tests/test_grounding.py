@@ -1,4 +1,4 @@
-"""Cross-modal grounding and disambiguation (issue 13): LingUNet's slot kernels, the generated
+"""Cross-modal grounding and disambiguation: LingUNet's slot kernels, the generated
 relations, label and pixel comparison, a tiny training run, and the entry points."""
 import importlib.util
 import json

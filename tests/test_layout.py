@@ -1,6 +1,7 @@
 """The layout: one-way imports (the agent never reaches the house), what the agent is handed, one
 ALFRED camera and one set of room splits."""
 import ast
+import re
 from pathlib import Path
 
 import numpy as np
@@ -126,6 +127,14 @@ def test_the_data_directory_is_spelled_only_in_the_config():
         if path.resolve() not in (here, ROOT / "house" / "config.py"):
             text = path.read_text()
             assert '"shared" / "data"' not in text and "shared/data" not in text, path.name
+
+
+def test_code_says_why_not_which_issue():
+    """Comments and help texts give the reason for the code, not the ticket it came from."""
+    ticket = re.compile(r"\b(issue|session)s? #?\d", re.IGNORECASE)
+    for path in [*ROOT.glob("*.py"), *ROOT.glob("house/*.py"), *ROOT.glob("tests/*.py")]:
+        found = ticket.search(path.read_text())
+        assert not found, f"{path.name}: {found.group(0)!r}"
 
 
 def test_slot_labels_are_written_once():

@@ -1,6 +1,7 @@
-"""Issue 10: outputs checked before the work and written atomically, partial results on Ctrl-C /
-SIGTERM and --resume, inputs counted (truncated, non-gzip, malformed), one-line errors, one launcher
-per checkout, Events freed without a garbage collection. Entry points run through a subprocess."""
+"""Jobs a user can trust with bad input and interruptions: outputs checked before the work and written
+atomically, partial results on Ctrl-C / SIGTERM and --resume, inputs counted (truncated, non-gzip,
+malformed), one-line errors, one launcher per checkout, Events freed without a garbage collection. Entry
+points run through a subprocess."""
 import gc
 import gzip
 import json
