@@ -1799,7 +1799,7 @@ def main() -> int:
             grounding_figure(args.lingunet_ckpt, args.ground_figure, args.seed)
     elif args.slots is not None:
         try:
-            metrics = eval_slots(args.slots, args.ckpt, args.split)
+            metrics = eval_slots(args.slots, args.ckpt, args.split or "test")
         except (FileNotFoundError, ValueError) as e:   # checkpoint, pip package or data: one line
             print(f"eval.py --slots: {e}", file=sys.stderr)
             return 2

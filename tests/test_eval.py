@@ -97,3 +97,11 @@ def test_broken_records_are_skipped_and_counted(tmp_path):
 
 def alfred_record():
     return tasks.generate(1, "unseen", 0)[0]
+
+
+@pytest.mark.skipif(not (config.data_root() / "movilan_slots" / "test" / "seq.in").exists(), reason="slot data absent")
+def test_slots_without_split_scores_the_test_split(tmp_path):
+    out = tmp_path / "slots.json"
+    p = run("eval.py", "--slots", str(config.data_root() / "movilan_slots"), "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert json.loads(out.read_text())["split"] == "test"
