@@ -1356,14 +1356,11 @@ def expert_exit_code(m: dict) -> int:
     return 0
 
 
-def one_instruction(scene_name, instruction, seed=0, gif=None, lang_ckpt=None, graph=None, max_steps=300,
-                    checkpoints=None):
-    """Run the agent on one instruction in one room from a random start: prints the parse, the
-    behaviours and every action with its result; with `gif`, writes the episode's frames."""
+def taskless_episode(number, seed=0):
+    """An episode in room `number` with the generator's random object placement, a random start and no
+    task: a room to act in (one instruction, tests)."""
     import random
-    from house import alfred, config, scene as sc, sim, tasks
-    from house import episode as ep
-    number = config.room_number(sc.normalize_scene(scene_name))
+    from house import alfred, scene as sc, sim, tasks
     rng = random.Random(seed)
     poses, _ = tasks.placed_objects(rng, number, tasks.GeneratorConfig())
     cells = sorted(sim.House(f"FloorPlan{number}", 32, 32).reachable_cells)
@@ -1377,7 +1374,16 @@ def one_instruction(scene_name, instruction, seed=0, gif=None, lang_ckpt=None, g
                                         "rotation": rng.choice([0, 90, 180, 270]), "x": cell[0] * sc.GRID,
                                         "y": sc.AGENT_Y, "z": cell[1] * sc.GRID}},
               "plan": {"high_pddl": [], "low_actions": []}, "turk_annotations": {"anns": []}}
-    episode = alfred.episode_from_record(record, "one instruction")
+    return alfred.episode_from_record(record, "one instruction")
+
+
+def one_instruction(scene_name, instruction, seed=0, gif=None, lang_ckpt=None, graph=None, max_steps=300,
+                    checkpoints=None):
+    """Run the agent on one instruction in one room from a random start: prints the parse, the
+    behaviours and every action with its result; with `gif`, writes the episode's frames."""
+    from house import config, scene as sc
+    from house import episode as ep
+    episode = taskless_episode(config.room_number(sc.normalize_scene(scene_name)), seed)
     agent, flags = load_agent("MoViLan", "language", lang_ckpt, graph, checkpoints)
     import planner
     model, tokenizer = agent.language

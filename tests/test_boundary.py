@@ -3,7 +3,6 @@ observation's key set per ablation row, its read-only type, the failure texts th
 type of the sub-goal evaluation, and the rows that refuse to run on a missing checkpoint."""
 import ast
 import copy
-import random
 import re
 import shutil
 import subprocess
@@ -14,35 +13,16 @@ import numpy as np
 import pytest
 
 import eval as E
-from house import alfred, episode as ep, expert, scene as sc, sim, tasks
+from house import episode as ep, expert, scene as sc
 
 ROOT = Path(__file__).resolve().parents[1]
 ROWS = {row: E.row_flags(row) for row in E.ROWS}
 PLAIN_TEXT = re.compile(r"^[A-Za-z !?'.,:-]*$")
 
 
-def kitchen_episode(number=1, seed=0):
-    """An episode record in a kitchen with the generator's random object placement and no task: a room
-    to act in (the way eval.py's one-instruction job builds one)."""
-    rng = random.Random(seed)
-    poses, _ = tasks.placed_objects(rng, number, tasks.GeneratorConfig())
-    cells = sorted(sim.House(f"FloorPlan{number}", 32, 32).reachable_cells)
-    cell = cells[len(cells) // 2]
-    record = {"task_id": "boundary", "task_type": "pick_and_place_simple",
-              "pddl_params": {"object_target": "", "parent_target": "", "toggle_target": "", "mrecep_target": "",
-                              "object_sliced": False},
-              "scene": {"scene_num": number, "floor_plan": f"FloorPlan{number}", "object_poses": poses,
-                        "object_toggles": [], "dirty_and_empty": False,
-                        "init_action": {"action": "TeleportFull", "horizon": 30, "rotateOnTeleport": True,
-                                        "rotation": 0, "x": cell[0] * sc.GRID, "y": sc.AGENT_Y,
-                                        "z": cell[1] * sc.GRID}},
-              "plan": {"high_pddl": [], "low_actions": []}, "turk_annotations": {"anns": []}}
-    return alfred.episode_from_record(record, "boundary test")
-
-
 @pytest.fixture
 def env():
-    return ep.EpisodeEnv(kitchen_episode())
+    return ep.EpisodeEnv(E.taskless_episode(1))   # a kitchen
 
 
 # ---------------------------------------------------------------------------------------------
