@@ -1,7 +1,7 @@
 """Train MoViLan's modules, each on its own, one subcommand per module.
 
     python train.py lang --slot-data DATA/movilan_slots    # BERT intent + slots
-    python train.py graph [--data-root DATA]                 # the knowledge graph, from DATA/alfred/train.jsonl.gz
+    python train.py graph [--data-root DATA]               # knowledge graph from DATA/alfred/train.jsonl.gz
 
 DATA is the data directory: --data-root DIR, else $MOVILAN_DATA, else DATA_ROOT (house/config.py).
 

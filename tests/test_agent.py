@@ -68,6 +68,7 @@ def test_the_agent_reads_only_what_it_may_see(episode):
         E.take(env, action)
 
 
+@pytest.mark.slow
 def test_an_episode_succeeds_with_the_ground_truth_stand_ins(episode):
     agent, flags = E.load_agent("MoViLan + PerfectMap", "expert")
     flags["segmentation"] = "ground truth"
@@ -76,14 +77,21 @@ def test_an_episode_succeeds_with_the_ground_truth_stand_ins(episode):
     assert env.failures < 10
 
 
-SEVEN = tasks.generate(14, "dev", 0)[7:]   # the second episode of each task type in the dev rooms
+@pytest.fixture(scope="module")
+def seven():
+    """The second episode of each task type in the dev rooms, in alfred.TASK_TYPES' order (generated when
+    a test asks, not when the tests are collected)."""
+    records = tasks.generate(14, "dev", 0)[7:]
+    assert [r["task_type"] for r in records] == list(alfred.TASK_TYPES)
+    return records
 
 
-@pytest.mark.parametrize("record", SEVEN, ids=[r["task_type"] for r in SEVEN])
-def test_each_task_type_succeeds_with_the_ground_truth_stand_ins(record):
+@pytest.mark.slow
+@pytest.mark.parametrize("index", range(len(alfred.TASK_TYPES)), ids=alfred.TASK_TYPES)
+def test_each_task_type_succeeds_with_the_ground_truth_stand_ins(seven, index):
     """A whole episode of each of ALFRED's 7 task types, expert parse, + GTSeg + PerfectMap (a regression
     test of the behaviours and the planner: these episodes were solved when the test was written)."""
-    episode = alfred.episode_from_record(record, "test")
+    episode = alfred.episode_from_record(seven[index], "test")
     agent, flags = E.load_agent("MoViLan + GTSeg + PerfectMap", "expert")
     record, memory, env = E.run_episode(agent, flags, episode, episode.annotations[0], "expert", max_steps=400)
     assert record["success"], [m for _, _, m in memory.log]
@@ -105,6 +113,7 @@ def run_eval(*args, tmp_path):
     return out
 
 
+@pytest.mark.slow
 def test_eval_writes_json_and_shards_merge_to_the_whole(tmp_path):
     common = ["--n", "7", "--rows", "MoViLan + GTSeg", "--parse", "expert", "--max-steps", "30"]
     run_eval(*common, "--out", str(tmp_path / "all.json"), tmp_path=tmp_path)
@@ -123,12 +132,14 @@ def test_eval_writes_json_and_shards_merge_to_the_whole(tmp_path):
     assert sorted(r["task_id"] for r in merged["records"]) == sorted(r["task_id"] for r in whole["records"])
 
 
+@pytest.mark.slow
 def test_unknown_row_is_one_line_exit_2(tmp_path):
     out = subprocess.run([sys.executable, str(ROOT / "eval.py"), "--rows", "MoViLan + Magic"], capture_output=True,
                          text=True, cwd=tmp_path, timeout=120)
     assert out.returncode == 2 and "--rows" in out.stderr and "Traceback" not in out.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (ROOT / "checkpoints" / "lang.pt").exists(), reason="no checkpoints/lang.pt")
 def test_one_instruction_exits_0(tmp_path):
     out = run_eval("--scene", "FloorPlan301", "--instruction", "Pick up the alarm clock and turn on the lamp",

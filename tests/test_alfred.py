@@ -422,6 +422,7 @@ def symbolic_replay(ep, objects):
     return episode.goal_conditions(ep, objects, state)
 
 
+@pytest.mark.slow
 def test_expert_plans_reach_their_goals_symbolically(rooms, real_episodes):
     for ep in real_episodes[::3]:
         objects = alfred.restore_objects(ep, rooms[ep.scene["scene_num"]])

@@ -93,6 +93,7 @@ def test_dead_sim_child_is_reported(episodes):
         controller.stop()
 
 
+@pytest.mark.slow
 def test_unity_backend_without_unity_fails_in_one_line(tmp_path):
     records = tasks.generate(1, "train", 0, tasks.GeneratorConfig(size=32))
     path = tmp_path / "one.jsonl"
@@ -105,6 +106,7 @@ def test_unity_backend_without_unity_fails_in_one_line(tmp_path):
     assert len(lines) == 1 and "Unity AI2-THOR" in lines[0] and "pip install ai2thor==5.0.0" in lines[0]
 
 
+@pytest.mark.slow
 def test_unknown_backend_is_refused():
     out = subprocess.run([sys.executable, "eval.py", "--expert", "x.jsonl", "--backend", "gpu"], cwd=ROOT,
                          capture_output=True, text=True, timeout=120)

@@ -377,6 +377,7 @@ def test_a_row_never_runs_on_a_missing_checkpoint(tmp_path):
     assert "python train.py lingunet" in E.missing_checkpoints(["MoViLan + GTSeg + PerfectMap"], spec)[0]
 
 
+@pytest.mark.slow
 def test_a_missing_seg_checkpoint_stops_the_job_in_one_line(tmp_path):
     folder = tmp_path / "ckpt"
     shutil.copytree(ROOT / "checkpoints", folder)

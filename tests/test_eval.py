@@ -18,6 +18,7 @@ def run(*args, timeout=300):
 PROTOCOL_KEYS = ("split", "seed", "sample", "data_description", "paper_description")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("split, seed", [(None, 2026), ("dev", 0)])
 def test_the_agent_job_says_what_it_measured(tmp_path, split, seed):
     out = tmp_path / "default.json"
@@ -34,6 +35,7 @@ def test_the_agent_job_says_what_it_measured(tmp_path, split, seed):
     assert {r["scene"] for r in m["records"]} <= {f"FloorPlan{n}" for n in rooms}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, needle", [
     (["--n", "10"], "--n 10: a multiple of 7"),
     (["--split", "train"], "--split train"),
@@ -50,6 +52,7 @@ def test_the_splits_are_fixed_and_apart():
     assert not set(config.rooms("dev")) & set(config.rooms("unseen"))
 
 
+@pytest.mark.slow
 def test_compare_lists_the_records_that_differ(tmp_path):
     record = {"row": "MoViLan", "task_id": "t1", "annotation": 0, "success": True, "agent_steps": 40}
     a = {"records": [record, {**record, "task_id": "t2"}]}
@@ -62,6 +65,7 @@ def test_compare_lists_the_records_that_differ(tmp_path):
     assert differ.returncode == 1 and "t1#0" in differ.stdout and "t2" not in differ.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (ALFRED_DATA / "valid_seen.jsonl.gz").exists(), reason="DATA/alfred absent (house/config.py)")
 def test_real_valid_seen_trajectory_replays_to_success():
     episodes, _ = alfred.load_episodes(ALFRED_DATA / "valid_seen.jsonl.gz", quiet=True)
@@ -75,6 +79,7 @@ def test_real_valid_seen_trajectory_replays_to_success():
     assert env.steps == ep.expert_length
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (ALFRED_DATA / "valid_seen.jsonl.gz").exists(), reason="DATA/alfred absent (house/config.py)")
 def test_expert_mode_writes_stable_keys(tmp_path):
     out = tmp_path / "expert.json"
@@ -99,6 +104,7 @@ def alfred_record():
     return tasks.generate(1, "unseen", 0)[0]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (config.data_root() / "movilan_slots" / "test" / "seq.in").exists(), reason="slot data absent")
 def test_slots_without_split_scores_the_test_split(tmp_path):
     out = tmp_path / "slots.json"

@@ -140,6 +140,7 @@ def test_failed_start_leaves_no_sim_process():
     assert children() - before == set()
 
 
+@pytest.mark.slow
 def test_plain_controller_failed_start_child_exits_by_itself():
     """The unmodified Controller keeps its child after a failed constructor; the house's server exits
     on its own when no Reset follows GetScenesInBuild."""

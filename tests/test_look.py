@@ -273,6 +273,7 @@ def test_dev_and_unseen_rooms_wear_no_training_material():
         assert worn == {"val" if room in DEV_ROOMS else "test" if room in UNSEEN_ROOMS else "train"}, room
 
 
+@pytest.mark.slow
 def test_colour_lookup_reads_the_plain_look_and_not_the_varied_one():
     import eval as evaluation
     scores = {look: evaluation.eval_colour_lookup("dev", 12, 0, look, n_train=24)["colour_lookup"]

@@ -272,6 +272,7 @@ def run(*args, timeout=240):
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_train_and_eval_mapping_through_a_subprocess(tmp_path):
     ckpt = tmp_path / "gcn.pt"
     p = run("train.py", "gcn", "--samples", "4", "--epochs", "1", "--layers", "1", "--hidden", "8",

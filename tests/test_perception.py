@@ -314,6 +314,7 @@ def tiny_checkpoint(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @needs_house
 def test_tiny_training_lowers_the_loss_and_describes_itself(tiny_checkpoint):
     ckpt = torch.load(tiny_checkpoint, map_location="cpu", weights_only=True)
@@ -325,6 +326,7 @@ def test_tiny_training_lowers_the_loss_and_describes_itself(tiny_checkpoint):
     assert model.cfg.classes == tuple(ckpt["config"]["classes"])
 
 
+@pytest.mark.slow
 @needs_house
 def test_eval_perception_writes_its_json(tiny_checkpoint, tmp_path):
     out = tmp_path / "perception.json"
@@ -339,6 +341,7 @@ def test_eval_perception_writes_its_json(tiny_checkpoint, tmp_path):
     assert s["per_class_iou"] and all(0.0 <= v <= 1.0 for v in s["per_class_iou"].values())
 
 
+@pytest.mark.slow
 def test_missing_checkpoint_names_the_training_command(tmp_path):
     r = subprocess.run([sys.executable, "eval.py", "--perception", "--n", "1", "--seg-ckpt", str(tmp_path / "no.pt")],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)

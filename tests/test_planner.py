@@ -190,6 +190,7 @@ def run(*args, timeout=300):
     return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (ALFRED_DATA / "valid_seen.jsonl.gz").exists(), reason="DATA/alfred absent (house/config.py)")
 def test_language_only_on_two_episodes_writes_json(tmp_path, tiny_lang_ckpt):
     with gzip.open(ALFRED_DATA / "valid_seen.jsonl.gz", "rt") as f:
@@ -211,6 +212,7 @@ def test_language_only_on_two_episodes_writes_json(tmp_path, tiny_lang_ckpt):
     assert m["wrong_reasons"].get("no sentence for this sub-goal", 0) >= 1
 
 
+@pytest.mark.slow
 def test_cli_and_bad_input(tmp_path, tiny_lang_ckpt):
     p = run("planner.py", "--lang-ckpt", str(tiny_lang_ckpt), "--graph", str(tmp_path / "none.json"),
             "Pick up the alarm clock from the dresser, then turn on the lamp", "...")

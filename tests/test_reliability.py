@@ -45,6 +45,7 @@ def generated(tmp_path_factory):
 
 # ---------------------------------------------------------------------------------------------
 # 1. Outputs
+@pytest.mark.slow
 def test_readme_generate_command_into_a_missing_folder(tmp_path):
     out = tmp_path / "out" / "deeper" / "gen.jsonl.gz"
     p = run("-m", "house.tasks", "generate", "--n", "2", "--split", "training", "--seed", "0", "--out", str(out))
@@ -55,6 +56,7 @@ def test_readme_generate_command_into_a_missing_folder(tmp_path):
     assert sorted(x.name for x in out.parent.iterdir()) == ["gen.jsonl.gz"]   # no temporary file left
 
 
+@pytest.mark.slow
 def test_out_an_existing_directory_fails_before_any_work(tmp_path, generated):
     t = time.perf_counter()
     p = run("eval.py", "--expert", str(generated[0]), "--size", SIZE, "--out", str(tmp_path))
@@ -66,6 +68,7 @@ def test_out_an_existing_directory_fails_before_any_work(tmp_path, generated):
     assert "directory" in one_line_error(p)
 
 
+@pytest.mark.slow
 def test_out_under_a_regular_file_fails(tmp_path, generated):
     (tmp_path / "file").write_text("x")
     p = run("eval.py", "--expert", str(generated[0]), "--out", str(tmp_path / "file" / "r.json"))
@@ -97,6 +100,7 @@ def _interrupt(args, signum, out):
     return proc.returncode, first + stdout, stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_interrupt_leaves_partial_json_and_resume_finishes_it(tmp_path, generated, signum):
     path, records = tmp_path / "twice.jsonl.gz", generated[1] * 2   # 24 lines: the replay is still running
@@ -126,6 +130,7 @@ def test_generate_resumes_to_the_same_records():
     assert tasks.partial_path("out/gen.jsonl.gz") == Path("out/gen.partial.jsonl.gz")
 
 
+@pytest.mark.slow
 def test_resume_from_another_job_is_refused(tmp_path, generated):
     previous = tmp_path / "r.json"
     previous.write_text(json.dumps({"data": "elsewhere", "sample": 0, "seed": 0, "size": 64, "records": []}))
@@ -135,6 +140,7 @@ def test_resume_from_another_job_is_refused(tmp_path, generated):
 
 # ---------------------------------------------------------------------------------------------
 # 2. Inputs
+@pytest.mark.slow
 def test_truncated_gzip_is_counted_and_exits_non_zero(tmp_path, generated):
     path, records = generated
     cut = tmp_path / "cut.jsonl.gz"
@@ -149,6 +155,7 @@ def test_truncated_gzip_is_counted_and_exits_non_zero(tmp_path, generated):
     assert f"read {m['read']} records" in p.stdout and "INPUT INCOMPLETE" in p.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("content", [b"", b"not gzip at all\n", "gzip-of-garbage"])
 def test_unreadable_or_empty_input_exits_non_zero_before_work(tmp_path, content):
     path = tmp_path / "bad.jsonl.gz"
@@ -206,6 +213,7 @@ def test_tests_write_launchers_only_under_a_temporary_folder():
 
 # ---------------------------------------------------------------------------------------------
 # 6. One-line errors
+@pytest.mark.slow
 def test_corrupt_or_missing_checkpoint_names_the_training_command(tmp_path):
     corrupt = tmp_path / "lang.pt"
     corrupt.write_bytes(b"\x80\x02 not a checkpoint")
@@ -226,6 +234,7 @@ def _slot_dir(tmp_path, split="test"):
     return d.parent
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, names", [
     (["eval.py", "--expert", "no/such.jsonl.gz"], "no/such.jsonl.gz"),
     (["eval.py", "--expert", "x.jsonl.gz", "--sample", "-3"], "--sample"),
@@ -245,6 +254,7 @@ def test_bad_input_is_one_line_naming_it(tmp_path, args, names):
     assert names in lines[-1] and (len(lines) == 1 or lines[0].startswith("usage:")), p.stderr
 
 
+@pytest.mark.slow
 def test_misaligned_slot_files_are_one_line(tmp_path):
     slots = _slot_dir(tmp_path, "train")
     line = one_line_error(run("train.py", "lang", "--slot-data", str(slots), "--max-steps", "1",
@@ -253,6 +263,7 @@ def test_misaligned_slot_files_are_one_line(tmp_path):
     assert not (tmp_path / "l.pt").exists()
 
 
+@pytest.mark.slow
 def test_debug_shows_the_traceback(tmp_path):
     p = run("eval.py", "--expert", "no/such.jsonl.gz", "--debug")
     assert p.returncode != 0 and "Traceback" in p.stderr and "UsageError" in p.stderr

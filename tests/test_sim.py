@@ -201,6 +201,7 @@ def test_all_120_scenes_load_and_render():
         assert e.frame.shape == (24, 24, 3) and np.isfinite(e.depth_frame).all()
 
 
+@pytest.mark.slow
 def test_gallery_script_writes_png(tmp_path):
     out = tmp_path / "g.png"
     subprocess.run([sys.executable, "-m", "house.sim", "gallery", "--out", str(out), "--size", "48"], check=True, timeout=120, cwd=ROOT)

@@ -86,6 +86,7 @@ def generated():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task_type", alfred.TASK_TYPES)
 def test_each_task_type_generates_and_replays(generated, task_type):
     record = generated[task_type]

@@ -59,6 +59,7 @@ def tour(meta, i):
                        "RotateLeft", "Pass", "MoveRight", "MoveLeft", "MoveAhead", "Pass", "Pass", "Pass", "Pass")[step]}
 
 
+@pytest.mark.slow
 def test_metadata_schema_over_a_200_step_tour(controller):
     found, steps = [], 0
     for room in ROOMS:
