@@ -178,16 +178,19 @@ def trigger_blocked(env):
     raise AssertionError("setup: never hit anything")
 
 
-def trigger_look_up(env):
-    for _ in range(6):
-        env.step(ep.alfred_action({"action": "LookUp"}))
+def tilt_past_the_range(env, name, times):
+    """LookUp / LookDown from ALFRED's start horizon (30) until THOR's range [-30, 60] refuses."""
+    for _ in range(times):
+        env.step(ep.alfred_action({"action": name}))
     return env.failed[-1][1]
+
+
+def trigger_look_up(env):
+    return tilt_past_the_range(env, "LookUp", 6)
 
 
 def trigger_look_down(env):
-    for _ in range(4):
-        env.step(ep.alfred_action({"action": "LookDown"}))
-    return env.failed[-1][1]
+    return tilt_past_the_range(env, "LookDown", 4)
 
 
 def trigger_invalid_action(env):
