@@ -19,19 +19,19 @@ import sys
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 
 from models import (BERT_LINEARS, FINETUNE_MODES, DenseGCNConfig, JointBertConfig, SegmentationUNetConfig,
-                    WordPieceTokenizer, encode_words, joint_loss, lang_checkpoint, load_joint_bert, pretrained_files,
-                    pretrained_joint_bert)
+                    joint_loss, lang_checkpoint, load_joint_bert, pretrained_joint_bert)
 from models import LingUNetConfig, SlotExample, evaluate_examples, read_slot_split
 from movilan import DEFAULT_IMAGE_BANK
+from tokenizer import WordPieceTokenizer, class_name_words, encode_words, normalize_word, pretrained_files
 
 from house.cli import add_debug_flag, atomic_write, check_output_path, cli_errors, natural_int, positive_int
 from house.config import DATA_ROOT, data_root
+from house.training_data import GroundingSet, empty_buffer, grounding_tensors, render_into, sample_points
 
 ROOT = Path(__file__).resolve().parent
 
@@ -245,29 +245,12 @@ GCN_DATA_VERSION = 2
 
 def gcn_data(cfg: GCNTrainConfig, map_cfg, cache: Path) -> dict:
     """(projection, truth) pairs cached in one .npz per (samples, seed, grid) under `cache`."""
-    import numpy as np
     import movilan
-    from house.samples import map_samples
+    from house.samples import map_arrays
     path = Path(cache) / f"gcn_{cfg.samples}_{cfg.data_seed}_{map_cfg.size}_v{GCN_DATA_VERSION}.npz"
-    if path.exists():
-        data = dict(np.load(path))
-        if data["p"].shape[-1] == len(movilan.EVIDENCE_CHANNELS):
-            print(f"data: {len(data['p'])} cached panoramas from {path}", flush=True)
-            return data
-    print(f"data: rendering {cfg.samples} panoramas in the training rooms -> {path}", flush=True)
-    rows = list(map_samples("training", cfg.samples, cfg.data_seed, map_cfg.size, movilan.TARGET_SIZE_GROUPS,
-                            lambda views, target: movilan.project_panorama(views, target, map_cfg),
-                            progress=max(cfg.samples // 10, 1)))
-    groups = {"big": 0, "medium": 1, "small": 2}
-    data = {"p": np.stack([r["p"] for r in rows]).astype(np.float16),
-            "truth": np.stack([r["truth"] for r in rows]).astype(np.int8),
-            "group": np.array([groups[r["group"]] for r in rows], dtype=np.int8),
-            "room": np.array([r["room"] for r in rows], dtype=np.int16)}
-    def save(tmp):
-        with open(tmp, "wb") as f:   # a file object: np.savez would append ".npz" to a path
-            np.savez(f, **data)
-    atomic_write(path, save)
-    return data
+    return map_arrays(path, cfg.samples, cfg.data_seed, map_cfg.size, movilan.TARGET_SIZE_GROUPS,
+                      lambda views, target: movilan.project_panorama(views, target, map_cfg),
+                      len(movilan.EVIDENCE_CHANNELS))
 
 
 def dihedral(x: torch.Tensor, k: int) -> torch.Tensor:
@@ -367,49 +350,6 @@ class SegTrainConfig:
     seed: int = 0
 
 
-class SegBuffer(NamedTuple):
-    """The replay buffer, preallocated: slot i holds one frame."""
-    feats: list               # the frozen encoder's maps [(N, C_i, h_i, w_i)], fp16
-    rgb: torch.Tensor         # (N, 3, H, W) uint8, as the model saw it (jittered or not)
-    labels: torch.Tensor      # (N, ceil(H/2), ceil(W/2)) int64 class ids
-    filled: list              # [number of slots filled]
-
-
-def render_into(buffer: SegBuffer, model, frames, classes, rng, cfg: SegTrainConfig) -> None:
-    """Render cfg.new_frames frames (jittered with probability cfg.jitter_p), encode them in one
-    batch and put them in free slots of the buffer, or over random old ones once it is full."""
-    import numpy as np
-    from house.samples import appearance_jitter, class_labels
-    rgbs, labels = [], []
-    for _ in range(cfg.new_frames):
-        f = next(frames)
-        rgbs.append(appearance_jitter(f.rgb, f.entity, rng) if rng.random() < cfg.jitter_p else f.rgb)
-        labels.append(torch.from_numpy(class_labels(f, classes)[::2, ::2]))
-    x = torch.from_numpy(np.stack(rgbs)).permute(0, 3, 1, 2)                 # (n, 3, H, W) uint8
-    with torch.no_grad():
-        feats = model.encode(x.float())
-    n, size = buffer.filled[0], len(buffer.rgb)
-    slots = torch.arange(n, min(n + len(rgbs), size))
-    slots = torch.cat([slots, torch.from_numpy(rng.integers(size, size=len(rgbs) - len(slots)))])
-    buffer.filled[0] = min(n + len(rgbs), size)
-    for level, f in zip(buffer.feats, feats):
-        level[slots] = f.half()
-    buffer.rgb[slots] = x
-    buffer.labels[slots] = torch.stack(labels)
-
-
-def sample_points(labels: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """n pixels per frame of labels (B, H, W): n/2 uniform, n/2 with each class present equally
-    likely (small objects get their share). Returns points (B, n, 2) (row, col), targets (B, n)."""
-    b, h, w = labels.shape
-    flat = labels.flatten(1)                                                   # (B, H*W)
-    counts = torch.zeros(b, int(flat.max()) + 1).scatter_add_(1, flat, torch.ones_like(flat, dtype=torch.float))
-    balanced = torch.multinomial(1.0 / counts.gather(1, flat), n - n // 2, replacement=True)
-    uniform = torch.randint(0, h * w, (b, n // 2))
-    idx = torch.cat([uniform, balanced], 1)                                    # (B, n)
-    return torch.stack([idx // w, idx % w], -1), flat.gather(1, idx)
-
-
 def seg_dev_scores(model, classes, cfg: SegTrainConfig) -> dict:
     """Pixel accuracy and mIoU (classes present) on cfg.dev_frames frames of rooms('dev'), plain and jittered."""
     import numpy as np
@@ -451,9 +391,7 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
     side = cfg.frame_size or 300
     with torch.no_grad():
         shapes = [f.shape[1:] for f in model.encode(torch.zeros(1, 3, side, side))]
-    buffer = SegBuffer([torch.zeros(cfg.buffer, *s, dtype=torch.half) for s in shapes],
-                       torch.zeros(cfg.buffer, 3, side, side, dtype=torch.uint8),
-                       torch.zeros(cfg.buffer, -(-side // 2), -(-side // 2), dtype=torch.int64), [0])
+    buffer = empty_buffer(cfg.buffer, shapes, side)
     print(f"train.py seg: {len(classes)} classes, {sum(p.numel() for p in params)} trained parameters, "
           f"at most {cfg.steps} steps of {cfg.batch_size} frames or {cfg.minutes:g} minutes, "
           f"{cfg.new_frames} new frames per step into a buffer of {cfg.buffer}, "
@@ -467,7 +405,7 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
             break
         for group in opt.param_groups:
             group["lr"] = cfg.lr * (1 - progress)
-        render_into(buffer, model, frames, classes, rng, cfg)
+        render_into(buffer, model, frames, classes, rng, cfg.new_frames, cfg.jitter_p)
         idx = torch.from_numpy(rng.integers(buffer.filled[0], size=cfg.batch_size))
         feats = [level[idx].float() for level in buffer.feats]
         points, targets = sample_points(buffer.labels[idx], cfg.points)
@@ -517,74 +455,27 @@ class LingUNetTrainConfig:
     seed: int = 0
 
 
-class GroundingSet(NamedTuple):
-    features: list            # 4 tensors (N_frames, C_i, h_i, w_i) float16: the backbone maps
-    frame: torch.Tensor       # (N,) frame index of each expression
-    texts: list               # (words, slots) per expression
-    masks: list               # (n_candidates, h_1, w_1) float16 per expression: area-pooled candidate masks
-    target: torch.Tensor      # (N,) index of the target among its candidates
-    examples: list            # the GroundingExamples (frames dropped for the training set)
-    classes: torch.Tensor | None = None   # (N_frames, n_classes, h_1, w_1) float16: the U-Net's class shares, or None
-
-
 def grounding_set(split: str, n: int, seed: int, backbone, encoder_size: int, keep_frames: bool = False,
                   bank: dict | None = None, bank_per_type: int = 0, size: int | None = None,
                   segmenter=None) -> GroundingSet:
-    """Generate n expressions of rooms(split), run the backbone once per frame, pool the candidate
-    masks to the stride-4 grid. `bank`, when given, collects up to bank_per_type crops per type;
-    `segmenter` (a SegmentationUNet), when given, gives each frame's class ids."""
-    import numpy as np
-    import torch.nn.functional as F
-    from house import grounding_data
+    """Generate n expressions of rooms(split) with the backbone maps of their frames (house.training_data).
+    `bank`, when given, collects up to bank_per_type crops per type; `segmenter` (a SegmentationUNet),
+    when given, gives each frame's class ids."""
     from models import backbone_features, class_fractions
-    feats, frame_of, texts, masks, target, kept, last = [[], [], [], []], [], [], [], [], [], None
-    classes = [] if segmenter is not None else None
-    t0 = time.perf_counter()
-    for i, ex in enumerate(grounding_data.examples(split, n, seed, size=size)):
-        if ex.rgb is not last:
-            last = ex.rgb
-            x = torch.from_numpy(ex.rgb).permute(2, 0, 1)[None]
-            with torch.no_grad():
-                f = backbone_features(backbone, x, encoder_size)
-                if classes is not None:          # the U-Net's class shares per stride-4 cell, as at run time
-                    ids = segmenter.classify(x)                                    # (1, H, W)
-                    classes.append(class_fractions(ids, len(segmenter.cfg.classes), f[1].shape[-2:]).half())
-            for level, m in zip(feats, f[1:5]):
-                level.append(m.half())
-            if bank is not None:
-                collect_crops(bank, ex, bank_per_type)
-        frame_of.append(len(feats[0]) - 1)
-        texts.append((ex.words, ex.slots))
-        h, w = feats[0][-1].shape[-2:]
-        cand = torch.from_numpy(np.stack([ex.instances == c for c in ex.candidates])).float()
-        masks.append(F.adaptive_avg_pool2d(cand[:, None], (h, w))[:, 0].half())
-        target.append(ex.candidates.index(ex.target))
-        kept.append(ex if keep_frames else ex._replace(rgb=None, depth=None, instances=None))
-        if (i + 1) % 500 == 0:
-            print(f"  {split}: {i + 1}/{n} expressions, {len(feats[0])} frames "
-                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
-    return GroundingSet([torch.cat(level) for level in feats], torch.tensor(frame_of), texts, masks,
-                        torch.tensor(target), kept, torch.cat(classes) if classes is not None else None)
 
+    def encode(x):
+        f = backbone_features(backbone, x, encoder_size)
+        if segmenter is None:
+            return f, None
+        ids = segmenter.classify(x)          # the U-Net's class shares per stride-4 cell, as at run time
+        return f, class_fractions(ids, len(segmenter.cfg.classes), f[1].shape[-2:]).half()
 
-def collect_crops(bank: dict, ex, per_type: int, min_pixels: int = 400, side: int = 96) -> None:
-    """Crops (side x side RGB arrays) of the frame's larger instances, up to per_type per type."""
-    import numpy as np
-    from PIL import Image
-    for inst, kind in ex.instance_types.items():
-        if kind in ("Floor", "Wall", "Ceiling") or len(bank.get(kind, [])) >= per_type:
-            continue
-        ys, xs = np.nonzero(ex.instances == inst)
-        if len(ys) < min_pixels:
-            continue
-        crop = ex.rgb[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
-        bank.setdefault(kind, []).append(np.asarray(Image.fromarray(crop).resize((side, side))))
+    return grounding_tensors(split, n, seed, encode, keep_frames, bank, bank_per_type, size)
 
 
 def write_image_bank(bank: dict, folder: Path) -> int:
     """Write the crops as folder/<word>/<k>.png (word: the type's name as one lowercase word)."""
     from PIL import Image
-    from models import class_name_words, normalize_word
     n = 0
     for kind, crops in bank.items():
         d = Path(folder) / normalize_word(class_name_words(kind))
@@ -648,7 +539,7 @@ def train_lingunet(out: Path, model_cfg, cfg: LingUNetTrainConfig, bank_dir: Pat
     """`segmentation`: a train.py seg checkpoint whose class per pixel LingUNet reads beside the
     backbone maps (LingUNetConfig.classes), or None for the backbone maps alone."""
     import numpy as np
-    from models import EfficientNetLite0, LingUNet, load_efficientnet_lite0, load_segmentation_unet, normalize_word
+    from models import EfficientNetLite0, LingUNet, load_efficientnet_lite0, load_segmentation_unet
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     t0 = time.perf_counter()

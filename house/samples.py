@@ -5,6 +5,7 @@ rooms('training')) and for scoring (eval.py, in the dev and unseen rooms):
                         generator's random object placements: RGB, depth and the true entity per pixel
     appearance_jitter   per-instance and per-frame colour changes, so that colour alone never names a class
     map_samples         4-view panoramas at random poses with the true egocentric map and a target type
+    map_arrays          map_samples of the training rooms stacked into arrays and cached (train.py gcn)
 
 The agent's own code never runs here: map_samples is handed the agent's projection as a function.
 """
@@ -17,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from house import maps, scene, sim, tasks
+from house.cli import atomic_write
 from house.config import ALFRED_CAMERA, rooms
 
 
@@ -180,3 +182,26 @@ def map_samples(split, n, seed, size, size_groups, project, placements=False, ho
             done += 1
             if progress and (done % progress == 0 or done == n):
                 print(f"  {done}/{n} panoramas ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+def map_arrays(path, n, seed, size, size_groups, project, channels: int) -> dict:
+    """n map_samples of rooms('training') as arrays, the GCN's training data, cached in the .npz at `path`:
+    p (n, s, s, C) float16, truth (n, s, s) int8, group (n,) int8 (0 big, 1 medium, 2 small), room (n,) int16.
+    A cache whose projection has other than `channels` channels (an older projection) is rendered again."""
+    if path.exists():
+        data = dict(np.load(path))
+        if data["p"].shape[-1] == channels:
+            print(f"data: {len(data['p'])} cached panoramas from {path}", flush=True)
+            return data
+    print(f"data: rendering {n} panoramas in the training rooms -> {path}", flush=True)
+    rows = list(map_samples("training", n, seed, size, size_groups, project, progress=max(n // 10, 1)))
+    groups = {"big": 0, "medium": 1, "small": 2}
+    data = {"p": np.stack([r["p"] for r in rows]).astype(np.float16),
+            "truth": np.stack([r["truth"] for r in rows]).astype(np.int8),
+            "group": np.array([groups[r["group"]] for r in rows], dtype=np.int8),
+            "room": np.array([r["room"] for r in rows], dtype=np.int16)}
+    def save(tmp):
+        with open(tmp, "wb") as f:   # a file object: np.savez would append ".npz" to a path
+            np.savez(f, **data)
+    atomic_write(path, save)
+    return data
