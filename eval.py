@@ -31,370 +31,37 @@ DATA is the data directory: --data-root DIR, else $MOVILAN_DATA, else DATA_ROOT 
 import argparse
 import collections
 import json
+import multiprocessing as mp
 import os
+import random
 import signal
 import sys
 import time
 from pathlib import Path
 from typing import NamedTuple
 
+import numpy as np
+import torch
+
+import models
+import movilan
+import planner
+from house import alfred, config, grounding_data, maps, scene as sc, sim, subgoals, tasks
+from house import episode as ep
 from house.cli import (UsageError, add_debug_flag, check_output_path, cli_errors, natural_int, open_checkpoint,
                        positive_int, read_json, write_json)
 from house.config import DATA_ROOT, data_root
+from house.pictures import (draw_episode, figure_point, grounding_row, mapping_figures, save_gif, save_rows,
+                            segmentation_row)
+from house.replay import eval_expert, expert_exit_code, print_expert_report
+from house.samples import (JitterConfig, appearance_jitter, class_labels, map_samples, perception_frames,
+                           segmentation_classes)
+from house.scoring import (class_ious, eval_colour_lookup, instance_recall, language_metrics, map_scores,
+                           score_behaviour, sentence_words, summarize_rows)
 
 ROOT = Path(__file__).resolve().parent
+CHECKPOINTS = ROOT / "checkpoints"
 LANG_COMMAND = "python train.py lang --slot-data DATA/movilan_slots"
-
-
-def eval_slots(slot_dir: Path, ckpt: Path, split: str = "test") -> dict:
-    """Intent accuracy, slot F1, per-label F1 and exact match of a checkpoint on one split."""
-    from models import evaluate_examples, load_joint_bert, read_slot_split
-    model, tokenizer = open_checkpoint(ckpt, load_joint_bert, LANG_COMMAND)
-    examples = read_slot_split(slot_dir, split)
-    t0 = time.perf_counter()
-    metrics = evaluate_examples(model, tokenizer, examples)
-    return {"data": str(slot_dir), "split": split, "ckpt": str(ckpt),
-            "seconds": round(time.perf_counter() - t0, 2), **metrics}
-
-
-def print_slot_report(m: dict) -> None:
-    print(f"{m['data']} [{m['split']}], {m['n_sentences']} sentences, checkpoint {m['ckpt']}")
-    print(f"intent accuracy  {100 * m['intent_accuracy']:6.2f}%")
-    print(f"slot F1          {100 * m['slot_f1']:6.2f}%  (precision {100 * m['slot_precision']:.2f}%, "
-          f"recall {100 * m['slot_recall']:.2f}%)")
-    print(f"exact match      {100 * m['exact_match']:6.2f}%  (intent and every slot right)")
-    print(f"{'label':18s} {'P':>7s} {'R':>7s} {'F1':>7s} {'spans':>6s}")
-    for lab, s in m["per_label"].items():
-        print(f"{lab:18s} {100 * s['precision']:7.2f} {100 * s['recall']:7.2f} "
-              f"{100 * s['f1']:7.2f} {s['support']:6d}")
-
-
-# ---------------------------------------------------------------------------------------
-# eval.py --disambiguation FILE: label comparison on alternative names of house objects.
-# FILE is a TSV, one row per name: word<TAB>true type<TAB>candidate types, comma-separated
-# (the classes in view); blank lines and lines starting with '#' are skipped.
-# ---------------------------------------------------------------------------------------
-
-DISAMBIGUATION_LIST = ROOT / "tests" / "alternative_names.tsv"
-
-
-def read_disambiguation_rows(path: Path) -> list[tuple[int, str, str, list[str]]]:
-    """(line number, word, true type, candidates) per well-formed row; each bad row is reported on
-    one line naming the file and the line, and left out."""
-    rows = []
-    for i, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), 1):
-        if not line.strip() or line.startswith("#"):
-            continue
-        fields = line.split("\t")
-        if len(fields) != 3:
-            print(f"{path}:{i}: skipped, expected 3 tab-separated fields (word, true type, candidate "
-                  f"types), found {len(fields)}")
-            continue
-        word, true_type, candidates = (f.strip() for f in fields)
-        candidates = [c.strip() for c in candidates.split(",") if c.strip()]
-        if not any(ch.isalnum() for ch in word):
-            print(f"{path}:{i}: skipped, the word {word!r} has no letter or digit")
-        elif true_type not in candidates:
-            print(f"{path}:{i}: skipped, the true type {true_type!r} is not among the candidates {candidates}")
-        else:
-            rows.append((i, word, true_type, candidates))
-    return rows
-
-
-def eval_disambiguation(path: Path) -> dict:
-    """Answer each row by label comparison (movilan.disambiguate): `accuracy` is the share of rows whose
-    most similar candidate is the true type (the paper's rule); with the agent's "not in view" threshold,
-    also the share answered right and, on each row with its true type taken out, the share answered
-    "not in view"."""
-    import movilan
-    rows = read_disambiguation_rows(path)
-    t0 = time.perf_counter()
-    best = [movilan.disambiguate(word, candidates, threshold=-1.0) for _, word, _, candidates in rows]
-    seconds = time.perf_counter() - t0
-    kept = [movilan.disambiguate(word, candidates) for _, word, _, candidates in rows]
-    absent = [movilan.disambiguate(word, [c for c in candidates if c != true]) for _, word, true, candidates in rows]
-    wrong = [{"line": i, "word": w, "true": t, "answer": a} for (i, w, t, _), a in zip(rows, best) if a != t]
-    n = max(1, len(rows))
-    return {"disambiguation": {
-        "accuracy": (len(rows) - len(wrong)) / n, "rows": len(rows), "file": str(path),
-        "threshold": movilan.LABEL_THRESHOLD,
-        "accuracy_with_threshold": sum(a == r[2] for a, r in zip(kept, rows)) / n,
-        "not_in_view_when_absent": sum(a is None for a in absent) / n,
-        "wrong": wrong, "ms_per_row": round(1000 * seconds / n, 1)}}
-
-
-def print_disambiguation_report(m: dict) -> None:
-    d = m["disambiguation"]
-    print(f"{d['file']}: {d['rows']} rows, label comparison")
-    print(f"disambiguation accuracy {100 * d['accuracy']:6.2f}%  ({d['rows'] - len(d['wrong'])}/{d['rows']}, "
-          f"the most similar candidate; {d['ms_per_row']} ms per row)")
-    print(f"with the 'not in view' threshold {d['threshold']}: {100 * d['accuracy_with_threshold']:.2f}% right; "
-          f"true type taken out: {100 * d['not_in_view_when_absent']:.2f}% answered 'not in view'")
-    for w in d["wrong"]:
-        print(f"  line {w['line']:3d}  {w['word']!r}: {w['answer']} (true {w['true']})")
-
-
-# ---------------------------------------------------------------------------------------
-# Expert replay (--expert, and the default job): every record read is counted, finished
-# episodes survive Ctrl-C / SIGTERM ("partial": true) and --resume continues from them.
-# ---------------------------------------------------------------------------------------
-
-def _episode_key(record_or_episode) -> str:
-    """Which episode a record is: its source ('file:line' or 'generated:split:seed:i')."""
-    r = record_or_episode
-    return r["source"] if isinstance(r, dict) else r.source
-
-
-def _resumed_records(previous: dict | None, settings: dict) -> list[dict]:
-    """The finished records of a --resume JSON, after checking it comes from the same job."""
-    if previous is None:
-        return []
-    for key, value in settings.items():
-        if previous.get(key) != value:
-            raise UsageError(f"--resume: that run has {key} {previous.get(key)!r}, this one {value!r}; "
-                             "resume with the same data, --sample, --seed and --size")
-    records = previous.get("records")
-    if not isinstance(records, list) or not all(isinstance(r, dict) and "source" in r for r in records):
-        raise UsageError("--resume: the file holds no per-episode records (written by eval.py --expert --out)")
-    return records
-
-
-def eval_expert(path: Path, sample: int = 0, seed: int = 0, size: int = 300, episodes=None,
-                resume: dict | None = None, backend: str = "inprocess", look: str = "plain") -> dict:
-    """Replay the expert plans of the episodes at `path` (ALFRED layout or .jsonl[.gz]), or of
-    already loaded `episodes`, skipping those `resume` (a previous run's JSON) has finished.
-    Ctrl-C / SIGTERM end the replay early: the figures of the finished episodes come back with
-    "partial": true and "interrupted" naming the signal."""
-    from house import alfred, episode
-    if episodes is None:
-        got = alfred.read_episodes(path)
-        episodes, read, skipped, errors = got.items, got.read, got.skipped, got.errors
-        data = str(Path(path).resolve())
-    else:
-        read, skipped, errors, data = len(episodes), [], [], str(path)
-    n_valid = len(episodes)
-    if sample:
-        episodes = alfred.fixed_sample(episodes, sample, seed)
-    settings = {"data": data, "sample": sample, "seed": seed, "size": size}
-    if look != "plain":   # the house's look (--look); plain runs keep their JSON as it was
-        settings["look"] = look
-    records = _resumed_records(resume, settings)
-    done = {_episode_key(r) for r in records}
-    todo = [e for e in episodes if _episode_key(e) not in done]
-    if not episodes:
-        raise UsageError(f"{path}: 0 episodes to evaluate (read {read} records, skipped {len(skipped)}"
-                         + "".join(f"; {n} {reason}" for reason, n in alfred.skip_reasons(skipped).items()) + ")")
-    print(f"replaying {len(todo)} expert demonstrations from {path} at {size}x{size}"
-          + (f" ({len(records)} already done)" if records else ""), flush=True)
-    t0, interrupted = time.perf_counter(), None
-    controller, hints = None, True   # --backend fifo / unity: one Controller for the whole replay
-    if backend != "inprocess":
-        from house.controller import open_backend
-        controller, hints = open_backend(backend, size, size, look=look)
-    try:
-        for n, ep in enumerate(todo):
-            try:
-                record = episode.replay_one(ep, size, size, controller, hints, look=look)
-            except (ValueError, KeyError) as err:   # the house cannot restore it
-                skipped.append(f"{ep.source}: {err}; skipped")
-                print(skipped[-1], file=sys.stderr)
-                continue
-            records.append(record)
-            if (n + 1) % 25 == 0:
-                print(f"  {n + 1}/{len(todo)} episodes, {sum(r['success'] for r in records)} succeeded "
-                      f"in all", file=sys.stderr, flush=True)
-    except KeyboardInterrupt as err:   # Ctrl-C, or SIGTERM through house.cli.cli_errors
-        interrupted = getattr(err, "signum", signal.SIGINT)
-    finally:
-        if controller is not None:
-            controller.stop()
-    seconds = time.perf_counter() - t0
-    failures = collections.Counter(r["failure"] for r in records if r.get("failure"))
-    return {**settings, "partial": interrupted is not None,
-            "interrupted": signal.Signals(interrupted).name if interrupted else None,
-            "read": read, "skipped": len(skipped), "skip_reasons": alfred.skip_reasons(skipped), "sampled_out": n_valid - len(episodes),
-            "evaluated": len(records), "input_errors": errors, **episode.summarize(records),
-            "failures": dict(failures.most_common()), "skipped_records": skipped,
-            "seconds": round(seconds, 1), "episodes_per_minute": round(60 * (len(records) - len(done)) / max(seconds, 1e-9), 1),
-            "records": records}
-
-
-def print_expert_report(m: dict) -> None:
-    note = f", PARTIAL: interrupted by {m['interrupted']}" if m["interrupted"] else ""
-    sampled = f", {m['sampled_out']} left out by --sample" if m["sampled_out"] else ""
-    print(f"{m['data']}: read {m['read']} records, skipped {m['skipped']}{sampled}, evaluated "
-          f"{m['evaluated']} episodes{note}; {m['seconds']} s ({m['episodes_per_minute']} episodes/min)")
-    for reason, n in m["skip_reasons"].items():
-        print(f"  skipped {n:4d}  {reason}")
-    for line in m["input_errors"]:
-        print(f"  INPUT INCOMPLETE: {line}")
-    print(f"success rate          {100 * m['success_rate']:6.2f}%  ({m['successes']}/{m['episodes']})")
-    print(f"goal-condition rate   {100 * m['goal_condition_rate']:6.2f}%  ({m['gc_satisfied']}/{m['gc_total']})")
-    print(f"{'task type':36s} {'episodes':>8s} {'SR':>7s} {'GC':>7s}")
-    for kind, r in m["per_type"].items():
-        print(f"{kind:36s} {r['episodes']:8d} {100 * r['success_rate']:7.2f} {100 * r['goal_condition_rate']:7.2f}")
-    if m["failures"]:
-        print("failure causes (first failed action of each failed episode):")
-        for cause, n in m["failures"].items():
-            print(f"  {n:4d}  {cause}")
-
-
-# ---------------------------------------------------------------------------------------
-# eval.py --mapping: the paper's mapping table (projection alone vs projection + GCN)
-# ---------------------------------------------------------------------------------------
-
-PAPER_MAPPING = {"projection": {"navigable": 0.651, "big": 0.623, "medium": 0.602, "small": 0.553},
-                 "gcn": {"navigable": 0.955, "big": 0.932, "medium": 0.914, "small": 0.896}}
-MAP_ROOM_SPLITS = {"unseen": "unseen", "seen": "training", "dev": "dev"}
-
-
-def map_scores(pred, truth, groups, observed):
-    """The mapping table's figures for predictions (n, s, s) against truths (n, s, s): recall per
-    sample (mean and std over the samples that have such cells: navigable, and target by the
-    target's size group), precision of navigable and target cells and cell accuracy over all cells,
-    mean IoU over the 4 classes, and recall / accuracy on the cells with evidence (`observed`)."""
-    import numpy as np
-    from movilan import NAVIGABLE, TARGET
-
-    def recalls(mask):
-        out = {}
-        for key, cls, pick in [("navigable", NAVIGABLE, np.ones(len(truth), bool))] + [
-                (g, TARGET, np.array([x == g for x in groups])) for g in ("big", "medium", "small")]:
-            true = (truth == cls) & mask
-            n_true = true.sum((1, 2))
-            ok = pick & (n_true > 0)
-            r = ((pred == cls) & true).sum((1, 2))[ok] / n_true[ok]
-            out[key] = (float(r.mean()) if len(r) else float("nan"), float(r.std()) if len(r) else float("nan"))
-        return out
-
-    everywhere = np.ones_like(truth, dtype=bool)
-    rec = recalls(everywhere)
-    precision = {name: float(((pred == c) & (truth == c)).sum() / max((pred == c).sum(), 1))
-                 for name, c in (("navigable", NAVIGABLE), ("target", TARGET))}
-    iou = [((pred == c) & (truth == c)).sum() / max(((pred == c) | (truth == c)).sum(), 1) for c in range(4)]
-    obs = recalls(observed)
-    return {"recall": {k: v[0] for k, v in rec.items()}, "recall_std": {k: v[1] for k, v in rec.items()},
-            "precision": precision, "cell_accuracy": float((pred == truth).mean()), "miou": float(np.mean(iou)),
-            "observed": {"recall": {k: v[0] for k, v in obs.items()},
-                         "cell_accuracy": float((pred == truth)[observed].mean()),
-                         "share_of_cells": float(observed.mean())}}
-
-
-def eval_mapping(split="unseen", n=60, seed=0, ckpt=None, figures=None, threads=1) -> dict:
-    """Projection alone vs projection + GCN on n panoramas of the chosen rooms (unseen: ALFRED's 12;
-    seen: the training rooms at new poses with re-placed objects; dev: the 8 held-out train rooms)."""
-    import numpy as np
-    import torch
-    import movilan
-    from models import load_gcn
-    from house.samples import map_samples
-    torch.set_num_threads(threads)
-    ckpt = Path(ckpt or ROOT / "checkpoints" / "gcn.pt")
-    gcn = load_gcn(ckpt)
-    cfg = movilan.MappingConfig(size=gcn.cfg.size)
-    print(f"mapping: {n} panoramas in the {split} rooms (seed {seed}), GCN {ckpt}", flush=True)
-    t0 = time.perf_counter()
-    samples = list(map_samples(MAP_ROOM_SPLITS[split], n, seed, cfg.size, movilan.TARGET_SIZE_GROUPS,
-                               lambda views, target: movilan.project_panorama(views, target, cfg),
-                               placements=split == "seen", progress=max(n // 4, 1), keep_views=1 if figures else 0))
-    p = np.stack([s["p"] for s in samples])
-    truth = np.stack([s["truth"] for s in samples])
-    groups = [s["group"] for s in samples]
-    observed = p[..., :3].sum(-1) > 0
-    proj = movilan.projection_labels(p)
-    with torch.no_grad():
-        logp = torch.cat([gcn(torch.from_numpy(movilan.gcn_features(p[i:i + 32]))) for i in range(0, len(p), 32)])
-    refined = logp.argmax(-1).reshape(truth.shape).numpy()
-    out = {"projection": map_scores(proj, truth, groups, observed), "gcn": map_scores(refined, truth, groups, observed),
-           "samples": len(samples), "rooms": split, "seed": seed, "checkpoint": str(ckpt),
-           "targets": {g: groups.count(g) for g in ("big", "medium", "small")},
-           "unobserved_navigable": float(((truth == movilan.NAVIGABLE) & ~observed).sum()
-                                         / max((truth == movilan.NAVIGABLE).sum(), 1)),
-           "seconds": round(time.perf_counter() - t0, 1)}
-    if figures:
-        out["figures"] = mapping_figures(Path(figures), samples[:1], refined[:1], split, seed, cfg)
-    return out
-
-
-def print_mapping_report(m: dict) -> None:
-    pj, gc = m["projection"], m["gcn"]
-    pct = lambda x: f"{100 * x:5.1f}"
-    print(f"{m['samples']} panoramas in the {m['rooms']} rooms ({m['targets']}), {m['seconds']} s; "
-          f"{pct(m['unobserved_navigable'])}% of the navigable cells get no evidence")
-    print(f"{'recall (mean ± std over samples)':34s} {'projection':>16s} {'+ GCN':>16s}   paper: proj  GCN")
-    for k in ("navigable", "big", "medium", "small"):
-        label = k if k == "navigable" else f"target, {k}"
-        print(f"  {label:32s} {pct(pj['recall'][k])} ± {pct(pj['recall_std'][k])}  "
-              f"{pct(gc['recall'][k])} ± {pct(gc['recall_std'][k])}   "
-              f"{pct(PAPER_MAPPING['projection'][k])} {pct(PAPER_MAPPING['gcn'][k])}")
-    for k in ("navigable", "target"):
-        print(f"  {'precision, ' + k:32s} {pct(pj['precision'][k]):>16s} {pct(gc['precision'][k]):>16s}")
-    print(f"  {'cell accuracy':32s} {pct(pj['cell_accuracy']):>16s} {pct(gc['cell_accuracy']):>16s}")
-    print(f"  {'mean IoU (4 classes)':32s} {pct(pj['miou']):>16s} {pct(gc['miou']):>16s}")
-    print(f"on the {pct(pj['observed']['share_of_cells'])}% of cells with evidence:")
-    for k in ("navigable", "big", "medium", "small"):
-        print(f"  {'recall, ' + k:32s} {pct(pj['observed']['recall'][k]):>16s} {pct(gc['observed']['recall'][k]):>16s}")
-    print(f"  {'cell accuracy':32s} {pct(pj['observed']['cell_accuracy']):>16s} "
-          f"{pct(gc['observed']['cell_accuracy']):>16s}")
-
-
-MAP_COLORS = {0: (120, 120, 120), 1: (90, 200, 90), 2: (230, 60, 60), 3: (60, 60, 200)}
-MAP_MARKERS = "?-*I"
-
-
-def draw_map(labels, cell=10):
-    """A map (s, s) as the paper draws it: a marker per cell (? unknown, - navigable, * target,
-    I obstacle), the agent A in the centre and an arrow for its heading (up)."""
-    from PIL import Image, ImageDraw
-    size = labels.shape[0]
-    img = Image.new("RGB", (size * cell, size * cell), (255, 255, 255))
-    draw = ImageDraw.Draw(img)
-    for r in range(size):
-        for c in range(size):
-            v = int(labels[r, c])
-            draw.text((c * cell + 2, r * cell - 1), MAP_MARKERS[v], fill=MAP_COLORS[v])
-    m, half = size // 2, cell // 2
-    draw.rectangle([m * cell, m * cell, (m + 1) * cell - 1, (m + 1) * cell - 1], fill=(255, 255, 255))
-    draw.text((m * cell + 2, m * cell - 1), "A", fill=(0, 0, 0))
-    draw.line([(m * cell + half, m * cell), (m * cell + half, (m - 2) * cell)], fill=(0, 0, 0), width=2)
-    draw.polygon([(m * cell + half, (m - 3) * cell), (m * cell, (m - 2) * cell), (m * cell + cell, (m - 2) * cell)],
-                 fill=(0, 0, 0))
-    return img
-
-
-def mapping_figures(out_dir: Path, samples, refined, split, seed, cfg) -> list[str]:
-    """One picture per sample: the four views (RGB, then depth) on top; below, the projection
-    alone, the GCN map and the true map, with the paper's markers."""
-    import numpy as np
-    from PIL import Image, ImageDraw
-    import movilan
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for i, (s, gcn_map) in enumerate(zip(samples, refined)):
-        views = s["views"]
-        tile = 165
-        rgb = [Image.fromarray(v["rgb"]).resize((tile, tile)) for v in views]
-        depth = [Image.fromarray((255 * np.clip(v["depth"] / 5.0, 0, 1)).astype(np.uint8)).resize((tile, tile))
-                 for v in views]
-        maps_ = [draw_map(movilan.projection_labels(s["p"])), draw_map(gcn_map), draw_map(s["truth"])]
-        w = max(4 * tile, 3 * maps_[0].width + 20)
-        img = Image.new("RGB", (w, 2 * tile + maps_[0].height + 40), (255, 255, 255))
-        draw = ImageDraw.Draw(img)
-        for k in range(4):
-            img.paste(rgb[k], (k * tile, 0))
-            img.paste(depth[k].convert("RGB"), (k * tile, tile))
-            draw.text((k * tile + 4, 4), f"view {int(views[k]['theta'])} deg", fill=(255, 255, 0))
-        y = 2 * tile + 20
-        for k, (title, m) in enumerate(zip(("projection alone", "projection + GCN", "true map"), maps_)):
-            img.paste(m, (k * (m.width + 10), y))
-            draw.text((k * (m.width + 10), y - 15), title, fill=(0, 0, 0))
-        draw.text((4, img.height - 14), f"FloorPlan{s['room']} ({split}, seed {seed}), target {s['target']} "
-                                        f"({s['group']}); ? unknown - navigable * target I obstacle, A agent",
-                  fill=(0, 0, 0))
-        path = out_dir / f"mapping_{split}_{i}.png"
-        img.save(path)
-        paths.append(str(path))
-    return paths
 
 
 # ---------------------------------------------------------------------------------------
@@ -420,17 +87,6 @@ PAPER_DESCRIPTION = "ALFRED tests_unseen, human instructions, Unity AI2-THOR"
 PAPER_TABLE1 = {"MoViLan": {"success_rate": 0.37, "goal_condition_rate": 0.45},
                 "MoViLan + PerfectMap": {"success_rate": 0.60, "goal_condition_rate": 0.72}}
 PAPER_TABLE2 = {}   # the paper's sub-goal figures are not in the text this repository was built from
-CHECKPOINTS = ROOT / "checkpoints"
-
-
-def wilson(successes, n, z=1.96):
-    """The 95% Wilson score interval of a rate (lo, hi)."""
-    if not n:
-        return 0.0, 0.0
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * (p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5 / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 class OracleBehaviour(NamedTuple):
@@ -510,9 +166,6 @@ def missing_checkpoints(rows, spec):
 def load_agent(row, parse="language", lang_ckpt=None, graph=None, checkpoints=None):
     """The agent of one ablation row, every module from its checkpoint (row_checkpoints).
     Returns (agent, observe-flags). `graph`: a path, None for the default, False for no graph."""
-    import movilan
-    import models
-    import planner
     spec = {"parse": parse, "lang_ckpt": lang_ckpt, "graph": graph, "checkpoints": checkpoints}
     missing = missing_checkpoints([row], spec)
     if missing:
@@ -559,7 +212,6 @@ def check_observation(view, flags):
 def observe(env, flags, failed_before):
     """What the agent is handed after a step (house.episode.agent_view), a failed mask made visible: a
     read-only Observation with exactly the row's keys (observation_keys)."""
-    from house import episode as ep, maps
     view = ep.agent_view(env.event, flags["segmentation"] == "ground truth")
     if len(env.failed) > failed_before:
         view["lastActionSuccess"] = False
@@ -572,9 +224,8 @@ def observe(env, flags, failed_before):
 def map_anchor(house):
     """house.maps.true_map needs a target type; the agent plans only on navigable / obstacle, so the
     static type of the smallest footprint is asked for (its cells count as obstacle)."""
-    from house import scene
     def area(o):
-        lo, hi = scene.aabb(o)
+        lo, hi = sc.aabb(o)
         return float((hi - lo)[0] * (hi - lo)[2])
     return min((o for o in house.objects if not o.get("pickupable")), key=area)["objectType"]
 
@@ -591,7 +242,6 @@ def run_episode(agent, flags, episode, annotation, parse="language", trace=None,
     """One (trajectory, annotation) pair, ALFRED's eval_task.py loop: act until Stop, 1000 steps or 10
     failed actions; the agent sees only agent_view (and, for its ablation rows, the true map or the
     ground-truth instances)."""
-    from house import episode as ep
     env = ep.EpisodeEnv(episode)
     sentences = list(annotation.get("high_descs", []))
     behaviours = None
@@ -620,7 +270,6 @@ def run_subgoal(agent, flags, episode, annotation, index, parse="language"):
     """ALFRED's sub-goal evaluation of sub-goal `index`: the expert's actions before it are replayed (the
     agent takes their frames and actions as its own history), then the agent acts on that sub-goal's
     sentence alone until the condition holds (house.subgoals), Stop, 1000 steps or 10 failed actions."""
-    from house import episode as ep, subgoals
     env = ep.EpisodeEnv(episode)
     check = subgoals.SubgoalCheck(episode, index)
     sentences = list(annotation.get("high_descs", []))
@@ -665,7 +314,6 @@ def seen_type(agent, view, event, object_id):
     """The type the row's own segmentation gives the object the expert is about to pick up: the label at
     the pixel of its drawn mask nearest the mask's centre (the agent is told what it holds as it would
     see it, never the house's type). '' when the object is not in the frame or the pixel is unlabelled."""
-    import numpy as np
     colour = next((c for c, name in event.color_to_object_id.items() if name == object_id), None)
     if colour is None:
         return ""
@@ -682,7 +330,6 @@ def seen_type(agent, view, event, object_id):
 
 def run_subgoals(pairs, row, spec, log=sys.stdout):
     """Table 2: every evaluable sub-goal of every pair, with the row's agent."""
-    from house import subgoals
     agent, flags = load_agent(row, spec["parse"], spec.get("lang_ckpt"), spec.get("graph"), spec.get("checkpoints"))
     records = []
     try:
@@ -708,50 +355,6 @@ def run_subgoals(pairs, row, spec, log=sys.stdout):
     return records
 
 
-def figure_point(env):
-    """The agent's true position and the last action, for the trajectory picture (drawn by eval.py only)."""
-    return float(env.house.position[0]), float(env.house.position[2])
-
-
-def draw_episode(out, name, env, memory, path, record, scale=24):
-    """The paper's trajectory figure: the room's reachable cells from above, the agent's path (blue,
-    start green), the episode's target objects (red) and its sub-goals (where each behaviour began)."""
-    from PIL import Image, ImageDraw
-    from house import episode as ep
-    out.mkdir(parents=True, exist_ok=True)
-    cells = env.house.reachable_cells
-    xs, zs = [c[0] for c in cells], [c[1] for c in cells]
-    x0, z0, x1, z1 = min(xs) - 2, min(zs) - 2, max(xs) + 2, max(zs) + 2
-    img = Image.new("RGB", ((x1 - x0 + 1) * scale, (z1 - z0 + 1) * scale), (40, 40, 40))
-    d = ImageDraw.Draw(img)
-
-    def px(x, z):
-        return ((x / 0.25 - x0 + 0.5) * scale, (z1 - z / 0.25 + 0.5) * scale)
-    for i, k in cells:
-        cx, cz = px(i * 0.25, k * 0.25)
-        d.rectangle([cx - scale / 2 + 1, cz - scale / 2 + 1, cx + scale / 2 - 1, cz + scale / 2 - 1], fill=(200, 200, 200))
-    t = ep.task_targets(env.episode)
-    for o in env.event.metadata["objects"]:
-        if o["objectType"] in (t["object"], t["parent"], t["toggle"], t["mrecep"]) or \
-                t["object"] and o["objectId"].split("|")[-1].startswith(t["object"]):
-            cx, cz = px(o["position"]["x"], o["position"]["z"])
-            d.ellipse([cx - 6, cz - 6, cx + 6, cz + 6], fill=(220, 40, 40))
-            d.text((cx + 7, cz - 6), o["objectType"], fill=(255, 255, 255))
-    points = [px(x, z) for x, z in path]
-    if len(points) > 1:
-        d.line(points, fill=(40, 90, 230), width=3)
-    if points:
-        d.ellipse([points[0][0] - 7, points[0][1] - 7, points[0][0] + 7, points[0][1] + 7], fill=(40, 200, 60))
-    for step, index, message in memory.log:
-        if message.startswith("behaviour") and 0 < step <= len(points):
-            cx, cz = points[step - 1]
-            d.rectangle([cx - 4, cz - 4, cx + 4, cz + 4], fill=(250, 200, 0))
-            d.text((cx + 5, cz + 2), message.split()[1], fill=(250, 220, 80))
-    d.text((4, 4), f"{env.episode.task_type} {'success' if record['success'] else 'failure'} "
-                   f"{record['agent_steps']} steps", fill=(255, 255, 255))
-    img.save(out / f"{name.replace(' ', '').replace('+', 'plus').replace('(', '').replace(')', '')}.png")
-
-
 def episode_pairs(episodes):
     """Every (trajectory, annotation) pair, as ALFRED's leaderboard counts them."""
     return [(e, i) for e in episodes for i in range(max(1, len(e.annotations)))]
@@ -761,7 +364,6 @@ def agent_records(pairs, row, spec, figures=None, log=sys.stdout):
     """Run one ablation row over (episode, annotation index) pairs; one progress line per episode. An
     exception inside an episode is logged with its task id and counted as a failure. `spec`: parse,
     lang_ckpt, graph (load_agent's arguments)."""
-    from house import episode as ep
     parse = spec["parse"]
     agent, flags = load_agent(row, parse, spec.get("lang_ckpt"), spec.get("graph"), spec.get("checkpoints"))
     records, t0 = [], time.perf_counter()
@@ -799,35 +401,6 @@ def agent_records(pairs, row, spec, figures=None, log=sys.stdout):
     return records
 
 
-def failure_counts(records):
-    """Cause -> count over the failed episodes: the first behaviour the agent gave up, or its first
-    failed action, or 'goal conditions not met'."""
-    counts = {}
-    for r in records:
-        if r["success"]:
-            continue
-        cause = (r.get("failed_behaviours") or [""])[0] or r.get("first_failure") or \
-            f"goal conditions not met ({r['task_type']})"
-        counts[cause] = counts.get(cause, 0) + 1
-    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
-
-
-def summarize_rows(records, rows):
-    """The JSON figures from per-episode records of every row: the first row's at the top level."""
-    from house import episode as ep
-    out = {}
-    for row in rows:
-        mine = [r for r in records if r.get("row") == row]
-        if not mine:
-            continue
-        s = ep.summarize(mine)
-        s["success_ci"] = wilson(s["successes"], s["episodes"])
-        s["goal_condition_ci"] = wilson(s["gc_satisfied"], s["gc_total"])
-        s["failures"] = failure_counts(mine)
-        out[row] = s
-    return out
-
-
 def agent_results(records, rows, data, seconds, subgoal_records=()):
     summaries = summarize_rows(records, rows)
     first = next((r for r in rows if r in summaries), None)
@@ -844,7 +417,6 @@ def agent_results(records, rows, data, seconds, subgoal_records=()):
 
 
 def subgoal_rates(records):
-    import planner
     rates = {}
     for kind in planner.SUBGOALS:
         mine = [r for r in records if r["subgoal"] == kind]
@@ -896,7 +468,6 @@ def shard_of(pairs, shard):
 def one_torch_thread():
     """A worker process computes on one thread (N workers on N cores, not N x N threads), leaves Ctrl-C
     to the parent (which writes the partial results) and ends quietly when the pool stops it."""
-    import torch
     torch.set_num_threads(1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -906,7 +477,6 @@ def run_rows(pairs, rows, spec, workers=1, figures=None):
     """Every row over the pairs, in `workers` processes (pairs split round-robin)."""
     if workers <= 1:
         return [r for row in rows for r in agent_records(pairs, row, spec, figures)]
-    import multiprocessing as mp
     jobs = [(pairs[k::workers], row, spec, figures) for row in rows for k in range(workers)]
     with mp.get_context("fork").Pool(workers, initializer=one_torch_thread) as pool:
         parts = pool.starmap(agent_records, jobs)
@@ -917,7 +487,6 @@ def eval_agent(episodes, data, rows, spec, workers=1, shard=None, sample=0, seed
                first_annotation=False):
     """Table 1 (and with `subgoals` Table 2) of the agent on the episodes' (trajectory, annotation) pairs
     (with `first_annotation`, the first annotation of each trajectory only)."""
-    from house import alfred
     if sample:
         episodes = alfred.fixed_sample(episodes, sample, seed)
     pairs = [(e, 0) for e in episodes] if first_annotation else episode_pairs(episodes)
@@ -963,52 +532,229 @@ def compare_results(a: dict, b: dict) -> list[str]:
 def default_episodes(n_per_type=8, split="test", seed=None):
     """A generated benchmark of the agent (house/config.py AGENT_SPLITS): n_per_type episodes per task
     type in the split's rooms, at the split's seed unless another is given."""
-    from house import alfred, config, tasks
     rooms, split_seed = config.AGENT_SPLITS[split]
     seed = split_seed if seed is None else seed
     records = tasks.generate(7 * n_per_type, rooms, seed)
     return [alfred.episode_from_record(r, f"generated:{rooms}:{seed}:{i}") for i, r in enumerate(records)]
 
 
+def taskless_episode(number, seed=0):
+    """An episode in room `number` with the generator's random object placement, a random start and no
+    task: a room to act in (one instruction, tests)."""
+    rng = random.Random(seed)
+    poses, _ = tasks.placed_objects(rng, number, tasks.GeneratorConfig())
+    cells = sorted(sim.House(f"FloorPlan{number}", 32, 32).reachable_cells)
+    cell = cells[rng.randrange(len(cells))]
+    record = {"task_id": "one_instruction", "task_type": "pick_and_place_simple",
+              "pddl_params": {"object_target": "", "parent_target": "", "toggle_target": "", "mrecep_target": "",
+                              "object_sliced": False},
+              "scene": {"scene_num": number, "floor_plan": f"FloorPlan{number}", "object_poses": poses,
+                        "object_toggles": [], "dirty_and_empty": False,
+                        "init_action": {"action": "TeleportFull", "horizon": 30, "rotateOnTeleport": True,
+                                        "rotation": rng.choice([0, 90, 180, 270]), "x": cell[0] * sc.GRID,
+                                        "y": sc.AGENT_Y, "z": cell[1] * sc.GRID}},
+              "plan": {"high_pddl": [], "low_actions": []}, "turk_annotations": {"anns": []}}
+    return alfred.episode_from_record(record, "one instruction")
+
+
+def one_instruction(scene_name, instruction, seed=0, gif=None, lang_ckpt=None, graph=None, max_steps=300,
+                    checkpoints=None):
+    """Run the agent on one instruction in one room from a random start: prints the parse, the
+    behaviours and every action with its result; with `gif`, writes the episode's frames."""
+    episode = taskless_episode(config.room_number(sc.normalize_scene(scene_name)), seed)
+    agent, flags = load_agent("MoViLan", "language", lang_ckpt, graph, checkpoints)
+    model, tokenizer = agent.language
+    for sentence, parse in zip([instruction], planner.parse_sentences(model, tokenizer, [instruction])):
+        print(f"parse: intent {parse.intent}; " + " ".join(f"{w}/{s}" for w, s in zip(parse.words, parse.slots)))
+    env = ep.EpisodeEnv(episode)
+    memory = agent.start("", [instruction])
+    for b in memory.behaviours:
+        print(f"behaviour: {b.subgoal} {b.branch} {b.objects} {b.note}")
+    frames = [env.event.frame.copy()]
+    view = observe(env, flags, 0)
+    shown = 0
+    while not env.done and env.steps < max_steps:
+        failed_before = len(env.failed)
+        action, memory = agent.act(view, memory)
+        for step, index, message in memory.log[shown:]:
+            print(f"  [{step}] {message}")
+        shown = len(memory.log)
+        if action == "Stop":
+            print(f"{env.steps:4d} Stop")
+            break
+        take(env, action)
+        view = observe(env, flags, failed_before)
+        frames.append(env.event.frame.copy())
+        name = action if isinstance(action, str) else f"{action[0]} (mask of {int(action[1].sum())} pixels)"
+        result = "ok" if view["lastActionSuccess"] else f"failed: {view['errorMessage']}"
+        print(f"{env.steps:4d} {name:40s} {result}")
+    if gif:
+        save_gif(frames, gif)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# The modules one at a time: the language module on slot data (--slots), label comparison
+# (--disambiguation), the mapping table (--mapping), segmentation and grounding (--perception,
+# --grounding) and instructions -> behaviours against ALFRED's plans (--language-only).
+# ---------------------------------------------------------------------------------------
+
+def eval_slots(slot_dir: Path, ckpt: Path, split: str = "test") -> dict:
+    """Intent accuracy, slot F1, per-label F1 and exact match of a checkpoint on one split."""
+    model, tokenizer = open_checkpoint(ckpt, models.load_joint_bert, LANG_COMMAND)
+    examples = models.read_slot_split(slot_dir, split)
+    t0 = time.perf_counter()
+    metrics = models.evaluate_examples(model, tokenizer, examples)
+    return {"data": str(slot_dir), "split": split, "ckpt": str(ckpt),
+            "seconds": round(time.perf_counter() - t0, 2), **metrics}
+
+
+def print_slot_report(m: dict) -> None:
+    print(f"{m['data']} [{m['split']}], {m['n_sentences']} sentences, checkpoint {m['ckpt']}")
+    print(f"intent accuracy  {100 * m['intent_accuracy']:6.2f}%")
+    print(f"slot F1          {100 * m['slot_f1']:6.2f}%  (precision {100 * m['slot_precision']:.2f}%, "
+          f"recall {100 * m['slot_recall']:.2f}%)")
+    print(f"exact match      {100 * m['exact_match']:6.2f}%  (intent and every slot right)")
+    print(f"{'label':18s} {'P':>7s} {'R':>7s} {'F1':>7s} {'spans':>6s}")
+    for lab, s in m["per_label"].items():
+        print(f"{lab:18s} {100 * s['precision']:7.2f} {100 * s['recall']:7.2f} "
+              f"{100 * s['f1']:7.2f} {s['support']:6d}")
+
+
+# eval.py --disambiguation FILE: label comparison on alternative names of house objects.
+# FILE is a TSV, one row per name: word<TAB>true type<TAB>candidate types, comma-separated
+# (the classes in view); blank lines and lines starting with '#' are skipped.
+
+DISAMBIGUATION_LIST = ROOT / "tests" / "alternative_names.tsv"
+
+
+def read_disambiguation_rows(path: Path) -> list[tuple[int, str, str, list[str]]]:
+    """(line number, word, true type, candidates) per well-formed row; each bad row is reported on
+    one line naming the file and the line, and left out."""
+    rows = []
+    for i, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        fields = line.split("\t")
+        if len(fields) != 3:
+            print(f"{path}:{i}: skipped, expected 3 tab-separated fields (word, true type, candidate "
+                  f"types), found {len(fields)}")
+            continue
+        word, true_type, candidates = (f.strip() for f in fields)
+        candidates = [c.strip() for c in candidates.split(",") if c.strip()]
+        if not any(ch.isalnum() for ch in word):
+            print(f"{path}:{i}: skipped, the word {word!r} has no letter or digit")
+        elif true_type not in candidates:
+            print(f"{path}:{i}: skipped, the true type {true_type!r} is not among the candidates {candidates}")
+        else:
+            rows.append((i, word, true_type, candidates))
+    return rows
+
+
+def eval_disambiguation(path: Path) -> dict:
+    """Answer each row by label comparison (movilan.disambiguate): `accuracy` is the share of rows whose
+    most similar candidate is the true type (the paper's rule); with the agent's "not in view" threshold,
+    also the share answered right and, on each row with its true type taken out, the share answered
+    "not in view"."""
+    rows = read_disambiguation_rows(path)
+    t0 = time.perf_counter()
+    best = [movilan.disambiguate(word, candidates, threshold=-1.0) for _, word, _, candidates in rows]
+    seconds = time.perf_counter() - t0
+    kept = [movilan.disambiguate(word, candidates) for _, word, _, candidates in rows]
+    absent = [movilan.disambiguate(word, [c for c in candidates if c != true]) for _, word, true, candidates in rows]
+    wrong = [{"line": i, "word": w, "true": t, "answer": a} for (i, w, t, _), a in zip(rows, best) if a != t]
+    n = max(1, len(rows))
+    return {"disambiguation": {
+        "accuracy": (len(rows) - len(wrong)) / n, "rows": len(rows), "file": str(path),
+        "threshold": movilan.LABEL_THRESHOLD,
+        "accuracy_with_threshold": sum(a == r[2] for a, r in zip(kept, rows)) / n,
+        "not_in_view_when_absent": sum(a is None for a in absent) / n,
+        "wrong": wrong, "ms_per_row": round(1000 * seconds / n, 1)}}
+
+
+def print_disambiguation_report(m: dict) -> None:
+    d = m["disambiguation"]
+    print(f"{d['file']}: {d['rows']} rows, label comparison")
+    print(f"disambiguation accuracy {100 * d['accuracy']:6.2f}%  ({d['rows'] - len(d['wrong'])}/{d['rows']}, "
+          f"the most similar candidate; {d['ms_per_row']} ms per row)")
+    print(f"with the 'not in view' threshold {d['threshold']}: {100 * d['accuracy_with_threshold']:.2f}% right; "
+          f"true type taken out: {100 * d['not_in_view_when_absent']:.2f}% answered 'not in view'")
+    for w in d["wrong"]:
+        print(f"  line {w['line']:3d}  {w['word']!r}: {w['answer']} (true {w['true']})")
+
+
+# eval.py --mapping: the paper's mapping table (projection alone vs projection + GCN)
+
+PAPER_MAPPING = {"projection": {"navigable": 0.651, "big": 0.623, "medium": 0.602, "small": 0.553},
+                 "gcn": {"navigable": 0.955, "big": 0.932, "medium": 0.914, "small": 0.896}}
+
+
+MAP_ROOM_SPLITS = {"unseen": "unseen", "seen": "training", "dev": "dev"}
+
+
+def eval_mapping(split="unseen", n=60, seed=0, ckpt=None, figures=None, threads=1) -> dict:
+    """Projection alone vs projection + GCN on n panoramas of the chosen rooms (unseen: ALFRED's 12;
+    seen: the training rooms at new poses with re-placed objects; dev: the 8 held-out train rooms)."""
+    torch.set_num_threads(threads)
+    ckpt = Path(ckpt or ROOT / "checkpoints" / "gcn.pt")
+    gcn = models.load_gcn(ckpt)
+    cfg = movilan.MappingConfig(size=gcn.cfg.size)
+    print(f"mapping: {n} panoramas in the {split} rooms (seed {seed}), GCN {ckpt}", flush=True)
+    t0 = time.perf_counter()
+    samples = list(map_samples(MAP_ROOM_SPLITS[split], n, seed, cfg.size, movilan.TARGET_SIZE_GROUPS,
+                               lambda views, target: movilan.project_panorama(views, target, cfg),
+                               placements=split == "seen", progress=max(n // 4, 1), keep_views=1 if figures else 0))
+    p = np.stack([s["p"] for s in samples])
+    truth = np.stack([s["truth"] for s in samples])
+    groups = [s["group"] for s in samples]
+    observed = p[..., :3].sum(-1) > 0
+    proj = movilan.projection_labels(p)
+    with torch.no_grad():
+        logp = torch.cat([gcn(torch.from_numpy(movilan.gcn_features(p[i:i + 32]))) for i in range(0, len(p), 32)])
+    refined = logp.argmax(-1).reshape(truth.shape).numpy()
+    out = {"projection": map_scores(proj, truth, groups, observed), "gcn": map_scores(refined, truth, groups, observed),
+           "samples": len(samples), "rooms": split, "seed": seed, "checkpoint": str(ckpt),
+           "targets": {g: groups.count(g) for g in ("big", "medium", "small")},
+           "unobserved_navigable": float(((truth == movilan.NAVIGABLE) & ~observed).sum()
+                                         / max((truth == movilan.NAVIGABLE).sum(), 1)),
+           "seconds": round(time.perf_counter() - t0, 1)}
+    if figures:
+        out["figures"] = mapping_figures(Path(figures), samples[:1], proj[:1], refined[:1], split, seed)
+    return out
+
+
+def print_mapping_report(m: dict) -> None:
+    pj, gc = m["projection"], m["gcn"]
+    pct = lambda x: f"{100 * x:5.1f}"
+    print(f"{m['samples']} panoramas in the {m['rooms']} rooms ({m['targets']}), {m['seconds']} s; "
+          f"{pct(m['unobserved_navigable'])}% of the navigable cells get no evidence")
+    print(f"{'recall (mean ± std over samples)':34s} {'projection':>16s} {'+ GCN':>16s}   paper: proj  GCN")
+    for k in ("navigable", "big", "medium", "small"):
+        label = k if k == "navigable" else f"target, {k}"
+        print(f"  {label:32s} {pct(pj['recall'][k])} ± {pct(pj['recall_std'][k])}  "
+              f"{pct(gc['recall'][k])} ± {pct(gc['recall_std'][k])}   "
+              f"{pct(PAPER_MAPPING['projection'][k])} {pct(PAPER_MAPPING['gcn'][k])}")
+    for k in ("navigable", "target"):
+        print(f"  {'precision, ' + k:32s} {pct(pj['precision'][k]):>16s} {pct(gc['precision'][k]):>16s}")
+    print(f"  {'cell accuracy':32s} {pct(pj['cell_accuracy']):>16s} {pct(gc['cell_accuracy']):>16s}")
+    print(f"  {'mean IoU (4 classes)':32s} {pct(pj['miou']):>16s} {pct(gc['miou']):>16s}")
+    print(f"on the {pct(pj['observed']['share_of_cells'])}% of cells with evidence:")
+    for k in ("navigable", "big", "medium", "small"):
+        print(f"  {'recall, ' + k:32s} {pct(pj['observed']['recall'][k]):>16s} {pct(gc['observed']['recall'][k]):>16s}")
+    print(f"  {'cell accuracy':32s} {pct(pj['observed']['cell_accuracy']):>16s} "
+          f"{pct(gc['observed']['cell_accuracy']):>16s}")
+
+
 # Perception: the segmentation figures (mIoU, small-object mIoU, instance recall) on frames of
 # house/samples.py (random reachable poses, the generator's random object placements, appearance
 # jitter); train.py seg draws its frames from the same sampler, in rooms('training').
-# ---------------------------------------------------------------------------------------
-
-def instance_recall(frame: "house.samples.PerceptionFrame", instances, instance_types,
-                    stuff=("Floor", "Wall", "Ceiling")):
-    """(matched, total): visible objects (within 1.5 m, not Floor/Wall/Ceiling) covered by a
-    predicted instance of the same type at IoU >= 0.5."""
-    import numpy as np
-    visible = [int(e) for e in frame.visible if frame.entity_types[e] not in stuff]
-    if not visible:
-        return 0, 0
-    n_pred = int(instances.max()) + 1
-    joint = np.bincount(frame.entity.ravel().astype(np.int64) * n_pred + instances.ravel(),
-                        minlength=len(frame.entity_types) * n_pred).reshape(-1, n_pred)
-    gt_size, pred_size = joint.sum(1), joint.sum(0)
-    matched = 0
-    for e in visible:
-        if gt_size[e] == 0:
-            continue
-        iou = joint[e] / (gt_size[e] + pred_size - joint[e])
-        iou[0] = 0.0                                             # id 0: no instance
-        ok = [p for p in np.nonzero(iou >= 0.5)[0] if instance_types.get(int(p)) == frame.entity_types[e]]
-        matched += int(bool(ok))
-    return matched, int(sum(gt_size[e] > 0 for e in visible))
-
 
 def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unseen",
-                    jitter: "house.samples.JitterConfig | None" = None, exact_head: bool = False,
+                    jitter: JitterConfig | None = None, exact_head: bool = False,
                     look: str = "plain") -> dict:
     """The segmentation figures on n frames of rooms(split), plain and jittered (`jitter`: default
     JitterConfig()); `exact_head`: the U-Net's head on every pixel instead of coarse to fine
     (SegmentationUNet.classify)."""
-    import numpy as np
-    import torch
-    import models
-    import movilan
-    from house.samples import JitterConfig, appearance_jitter, class_labels, perception_frames, segmentation_classes
     jitter = jitter or JitterConfig()
     try:
         model = models.load_segmentation_unet(ckpt)
@@ -1037,17 +783,8 @@ def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unsee
                 recall[mode][1] += t
             if (i + 1) % 20 == 0 or i + 1 == n:
                 print(f"  {i + 1}/{n} frames ({time.perf_counter() - t0:.0f} s)", flush=True)
-
-    def scores(c):
-        c = c.reshape(k, k)
-        inter, gt, pred = np.diag(c), c.sum(1), c.sum(0)
-        present = np.nonzero(gt > 0)[0]
-        iou = {classes[j]: float(inter[j] / (gt[j] + pred[j] - inter[j])) for j in present}
-        small_iou = [v for name, v in iou.items() if name in small]
-        return iou, float(np.mean(list(iou.values()))), float(np.mean(small_iou)) if small_iou else 0.0
-
-    iou, miou, miou_small = scores(conf["plain"])
-    _, j_miou, j_small = scores(conf["jitter"])
+    iou, miou, miou_small = class_ious(conf["plain"], classes, small)
+    _, j_miou, j_small = class_ious(conf["jitter"], classes, small)
     return {"segmentation": {
         "miou": miou, "miou_small": miou_small,
         "instance_recall": recall["plain"][0] / max(recall["plain"][1], 1),
@@ -1062,33 +799,15 @@ def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unsee
 def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
     """RGB | predicted classes | ground truth | predicted instances for n frames of the unseen
     rooms (one row each), written to `out` (PNG). Class colours: a fixed palette per class id."""
-    import numpy as np
-    import torch
-    import models
-    import movilan
-    from house.samples import class_labels, perception_frames
     model = models.load_segmentation_unet(ckpt)
     classes = model.cfg.classes
-    palette = np.random.default_rng(12).integers(40, 256, (len(classes), 3)).astype(np.uint8)
     rows = []
     for frame in perception_frames("unseen", n, seed + 1):
         with torch.no_grad():
             pred = model.classify(torch.from_numpy(frame.rgb).permute(2, 0, 1)[None])[0].numpy()
         instances, _ = movilan.split_instances(pred, frame.depth, classes, rgb=frame.rgb)
-        ids = np.random.default_rng(0).integers(40, 256, (int(instances.max()) + 1, 3)).astype(np.uint8)
-        ids[0] = 0
-        rows.append(np.concatenate([frame.rgb, palette[pred], palette[class_labels(frame, classes)],
-                                    ids[instances]], 1))
+        rows.append(segmentation_row(frame.rgb, pred, class_labels(frame, classes), instances, len(classes)))
     save_rows(rows, out)
-
-
-def save_rows(rows, out: Path) -> None:
-    """Stack the picture's rows (H, W, 3) uint8 arrays of one width into one PNG at `out`."""
-    import numpy as np
-    from PIL import Image
-    out.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(np.concatenate(rows, 0)).save(out)
-    print(f"wrote {out}")
 
 
 def print_perception_report(m: dict) -> None:
@@ -1101,45 +820,6 @@ def print_perception_report(m: dict) -> None:
     worst = sorted(s["per_class_iou"].items(), key=lambda kv: kv[1])[:8]
     print("lowest IoU: " + ", ".join(f"{name} {100 * v:.1f}" for name, v in worst))
 
-def eval_colour_lookup(split: str = "unseen", n: int = 240, seed: int = 0, look: str = "plain",
-                       n_train: int = 480) -> dict:
-    """How far colour alone names the type: a table from quantised RGB (5 bits a channel) to the type seen
-    most often with that colour in n_train frames of the training rooms, scored on n frames of
-    rooms(split). A colour the training frames never showed is read as the most frequent type there."""
-    import numpy as np
-    from house.samples import perception_frames
-    t0 = time.perf_counter()
-
-    def bins_and_types(frame, index):
-        q = frame.rgb.astype(np.int64) >> 3
-        codes = (q[..., 0] << 10) | (q[..., 1] << 5) | q[..., 2]
-        ids = np.array([index.setdefault(t, len(index)) for t in frame.entity_types], dtype=np.int64)
-        return codes.ravel(), ids[frame.entity].ravel()
-
-    index = {}   # type name -> id (fewer than 256 types)
-    counts = np.zeros((1 << 15) * 256, np.int64)   # (colour, type) pixel counts, flat
-    print(f"colour lookup: a table from {n_train} frames of rooms('training'), scored on {n} frames of "
-          f"rooms('{split}'), look {look}", flush=True)
-    for frame in perception_frames("training", n_train, seed, look=look):
-        codes, types = bins_and_types(frame, index)
-        pairs, pixels = np.unique(codes * 256 + types, return_counts=True)
-        counts[pairs] += pixels
-    counts = counts.reshape(1 << 15, 256)
-    table = counts.argmax(1)
-    table[counts.sum(1) == 0] = counts.sum(0).argmax()
-    conf = np.zeros((256, 256), np.int64)
-    for frame in perception_frames(split, n, seed + 1, look=look):
-        codes, types = bins_and_types(frame, index)
-        conf += np.bincount(types * 256 + table[codes], minlength=256 * 256).reshape(256, 256)
-    names = {i: t for t, i in index.items()}
-    inter, gt, pred = np.diag(conf), conf.sum(1), conf.sum(0)
-    present = np.nonzero(gt > 0)[0]
-    iou = {names[j]: float(inter[j] / (gt[j] + pred[j] - inter[j])) for j in present}
-    return {"colour_lookup": {"pixel_accuracy": float(inter.sum() / conf.sum()), "miou": float(np.mean(list(iou.values()))),
-                              "types": len(iou), "per_type_iou": dict(sorted(iou.items())), "split": split,
-                              "frames": n, "training_frames": n_train, "look": look, "seed": seed,
-                              "seconds": round(time.perf_counter() - t0, 1)}}
-
 
 def print_colour_lookup_report(m: dict) -> None:
     c = m["colour_lookup"]
@@ -1148,30 +828,134 @@ def print_colour_lookup_report(m: dict) -> None:
           f"mIoU {100 * c['miou']:.1f} over {c['types']} types")
 
 
-# ---------------------------------------------------------------------------------------
+# Grounding: LingUNet's choice among 2+ instances of the target's type in view, on
+# expressions generated in unseen-room frames (house/grounding_data.py), with the ground-truth
+# instance masks (the figure measures the grounding, not the segmentation under it). A LingUNet
+# that reads the segmentation's classes gets the U-Net's (checkpoints/seg.pt), as the agent would.
+
+def eval_grounding(ckpt: Path, n: int = 300, seed: int = 0, split: str = "unseen", size: int | None = None) -> dict:
+    """Share of n expressions with 2+ same-type candidates in view whose chosen instance
+    (movilan.ground: the largest LingUNet probability mass) is the one the expression refers to,
+    and the chance level (mean of 1 / candidates)."""
+    try:
+        model = movilan.load_grounding(ckpt)
+    except FileNotFoundError as e:
+        print(f"eval.py: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    right, chance, frames, last, feats, classes = 0, 0.0, 0, None, None, None
+    per_relation = {}
+    t0 = time.perf_counter()
+    done = 0
+    with torch.no_grad():
+        for ex in grounding_data.examples(split, 10 ** 9, seed, size=size):
+            if len(ex.candidates) < 2:
+                continue
+            if ex.rgb is not last:
+                last, frames = ex.rgb, frames + 1
+                x = torch.from_numpy(ex.rgb).permute(2, 0, 1)[None]
+                feats = models.backbone_features(model.backbone, x, model.lingunet.cfg.encoder_size)
+                if model.segmenter is not None:          # the U-Net's classes, not the true ones
+                    classes = model.segmenter.classify(x)[0]
+            kind = ex.instance_types[ex.target]
+            chosen = movilan.ground(model, ex.rgb, list(zip(ex.words, ex.slots)), ex.instances,
+                                    ex.instance_types, [kind], features=feats, classes=classes)
+            ok = chosen == ex.target
+            right += ok
+            chance += 1 / len(ex.candidates)
+            for rel in {r for r, _ in ex.relations}:
+                r = per_relation.setdefault(rel, [0, 0])
+                r[0] += ok
+                r[1] += 1
+            done += 1
+            if done % 50 == 0:
+                print(f"  grounding: {done}/{n} expressions ({time.perf_counter() - t0:.0f} s)", flush=True)
+            if done >= n:
+                break
+    return {"grounding": {"accuracy": right / max(1, done), "chance": chance / max(1, done), "frames": frames,
+                          "expressions": done, "split": split, "seed": seed, "checkpoint": str(ckpt),
+                          "per_relation": {k: v[0] / v[1] for k, v in sorted(per_relation.items())},
+                          "seconds": round(time.perf_counter() - t0, 1)}}
+
+
+def eval_pixel_comparison(bank: Path, n: int = 100, seed: int = 0, split: str = "unseen", size: int | None = None,
+                          max_types: int = 5) -> dict:
+    """Pixel comparison on frames of rooms(split): per frame, the target's type names the word (its
+    bank folder), one instance of each of up to max_types visible types are the candidates; right when
+    movilan.disambiguate_by_pixels picks the instance of the word's type (no threshold)."""
+    backbone = models.load_efficientnet_lite0(models.EfficientNetLite0()).eval()
+    right = done = missing = 0
+    chance, last = 0.0, None
+    for ex in grounding_data.examples(split, 10 ** 9, seed, size=size):
+        if ex.rgb is last:
+            continue
+        last = ex.rgb
+        kind = ex.instance_types[ex.target]
+        word = models.normalize_word(models.class_name_words(kind))
+        one = {}
+        for i in [ex.target] + sorted(ex.instance_types):
+            t = ex.instance_types[i]
+            if t not in grounding_data.STUFF and t not in one and (ex.instances == i).sum() >= 100:
+                one[t] = i
+        cands = list(one.values())[:max_types]
+        if len(cands) < 2:
+            continue
+        try:
+            chosen = movilan.disambiguate_by_pixels(backbone, word, ex.rgb, ex.instances, cands, bank, threshold=-1.0)
+        except ValueError as e:
+            print(f"eval.py --image-bank: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
+        if chosen is None:
+            missing += 1
+            continue
+        right += chosen == ex.target
+        chance += 1 / len(cands)
+        done += 1
+        if done >= n:
+            break
+    return {"pixel_comparison": {"accuracy": right / max(1, done), "chance": chance / max(1, done),
+                                 "frames": done, "words_not_in_bank": missing,
+                                 "bank": str(bank), "split": split}}
+
+
+def grounding_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
+    """n unseen-room expressions with 2+ same-type candidates, one row each: the frame under its
+    expression (slot tags: T target_obj, R refinement_obj, RR refinement_rel, TA / RA attributes),
+    LingUNet's heat map over it, and the chosen instance (green: the one meant; red: another; the
+    other candidates outlined in grey). Written to `out` (PNG)."""
+    model = movilan.load_grounding(ckpt)
+    rows, seen = [], set()
+    for ex in grounding_data.examples("unseen", 10 ** 9, seed + 1):
+        if len(ex.candidates) < 2 or ex.room in seen:
+            continue
+        seen.add(ex.room)
+        words = list(zip(ex.words, ex.slots))
+        p = movilan.grounding_map(model, ex.rgb, words).numpy()
+        chosen = movilan.ground(model, ex.rgb, words, ex.instances, ex.instance_types, [ex.instance_types[ex.target]])
+        rows.append(grounding_row(ex.rgb, words, p, ex.instances, ex.candidates, chosen, ex.target))
+        if len(rows) == n:
+            break
+    save_rows(rows, out)
+
+
+def print_grounding_report(m: dict) -> None:
+    g = m["grounding"]
+    print(f"grounding on {g['expressions']} expressions with 2+ same-type candidates in {g['frames']} frames "
+          f"of rooms('{g['split']}'): {100 * g['accuracy']:.2f}% right (chance {100 * g['chance']:.2f}%)")
+    print("by relation used: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in g["per_relation"].items()))
+
+
+def print_pixel_comparison_report(m: dict) -> None:
+    pc = m["pixel_comparison"]
+    print(f"pixel comparison against {pc['bank']} on {pc['frames']} frames of rooms('{pc['split']}'): "
+          f"{100 * pc['accuracy']:.2f}% right (chance {100 * pc['chance']:.2f}%; "
+          f"{pc['words_not_in_bank']} words had no bank folder)")
+
+
 # eval.py --language-only: instructions -> behaviours scored against ALFRED's plan.high_pddl,
 # with no simulator (sentence i against the sub-goal whose high_idx is i, NoOp left out)
-# ---------------------------------------------------------------------------------------
-
-def score_behaviour(behaviour, gold: tuple[str, list[str]]) -> dict:
-    """Type, first-candidate and top-2 argument correctness of one sentence's behaviour."""
-    import planner
-    kind, args = gold
-    pred = "GotoLocation" if behaviour.subgoal in planner.NAVIGATION_ONLY else behaviour.subgoal
-    objs = behaviour.objects
-    first = [o[0].lower() if o else "" for o in objs]
-    top2 = [[t.lower() for t in o[:2]] for o in objs]
-    arg_ok = len(objs) >= len(args) and all(first[j] == a for j, a in enumerate(args))
-    top2_ok = len(objs) >= len(args) and all(a in top2[j] for j, a in enumerate(args))
-    return {"type": pred == kind, "arg": arg_ok, "top2": top2_ok, "pred": pred,
-            "pred_args": first[:len(args)], "gold": kind, "gold_args": args}
-
 
 def eval_language(trajs: list[dict], model, tokenizer, graph, raw: bool = False, cfg=None) -> dict:
     """Every annotation of every trajectory through the parser and the rule tree, scored per sentence."""
-    import collections
-    import planner
-    from house.alfred import gold_subgoals
     cfg = cfg or planner.PlannerConfig()
     t0 = time.perf_counter()
     texts = sorted({s for t in trajs for a in t["turk_annotations"]["anns"] for s in [a["task_desc"], *a["high_descs"]]})
@@ -1180,7 +964,7 @@ def eval_language(trajs: list[dict], model, tokenizer, graph, raw: bool = False,
     rows, annotations, episodes_right = [], 0, 0
     counts = collections.Counter()
     for traj in trajs:
-        gold = gold_subgoals(traj)
+        gold = alfred.gold_subgoals(traj)
         for ann in traj["turk_annotations"]["anns"]:
             annotations += 1
             descs = ann["high_descs"]
@@ -1198,52 +982,15 @@ def eval_language(trajs: list[dict], model, tokenizer, graph, raw: bool = False,
                          "gold_args": g[1], "reason": "no sentence for this sub-goal"}
                 else:
                     b = planner.main_behaviour(per_sentence[i])
-                    r = score_behaviour(b, g)
+                    r = score_behaviour(b, g, planner.NAVIGATION_ONLY)
                     if b.subgoal == "NoOp":
                         r["reason"] = b.note or "nothing doable"
                     r["sentence"] = descs[i]
                 rows.append(r)
                 right = right and r["type"] and (r["arg"] or r["gold"] not in planner.MANIPULATIONS)
             episodes_right += right
-    return language_metrics(rows, annotations, episodes_right, counts, parse_seconds, time.perf_counter() - t0)
-
-
-def language_metrics(rows, annotations, episodes_right, counts, parse_seconds, seconds) -> dict:
-    import collections
-    import planner
-
-    def rate(xs):
-        return round(100.0 * sum(xs) / len(xs), 2) if xs else None
-
-    manip = [r for r in rows if r["gold"] in planner.MANIPULATIONS]
-    goto = [r for r in rows if r["gold"] == "GotoLocation"]
-    per = {}
-    for kind in sorted({r["gold"] for r in rows}):
-        rs = [r for r in rows if r["gold"] == kind]
-        per[kind] = {"count": len(rs), "type_accuracy": rate([r["type"] for r in rs]),
-                     "argument_accuracy": rate([r["arg"] for r in rs]),
-                     "argument_top2_accuracy": rate([r["top2"] for r in rs])}
-    confusions = collections.Counter()
-    for r in rows:
-        if not r["type"]:
-            confusions[f"type {r['gold']} -> {r['pred']}"] += 1
-        elif not r["arg"]:
-            confusions[f"{r['gold']} {','.join(r['gold_args'])} -> {','.join(r['pred_args'])}"] += 1
-    reasons = collections.Counter(r["reason"] for r in rows if "reason" in r)
-    return {"sentences": len(rows), "annotations": annotations,
-            "subgoal_type_accuracy": rate([r["type"] for r in rows]),
-            "manipulation_argument_accuracy": rate([r["arg"] for r in manip]),
-            "manipulation_argument_top2_accuracy": rate([r["top2"] for r in manip]),
-            "goto_argument_accuracy": rate([r["arg"] for r in goto]),
-            "episode_accuracy": round(100.0 * episodes_right / max(annotations, 1), 2),
-            "per_subgoal": per, "confusions": dict(confusions.most_common(20)),
-            "wrong_reasons": dict(reasons.most_common()), **dict(counts),
-            "parse_seconds": round(parse_seconds, 1), "seconds": round(seconds, 1)}
-
-
-def sentence_words(text: str) -> tuple:
-    """A sentence as lower-case words, punctuation dropped: how two copies of one instruction compare."""
-    return tuple("".join(c if c.isalnum() else " " for c in text.lower()).split())
+    return language_metrics(rows, annotations, episodes_right, counts, parse_seconds, time.perf_counter() - t0,
+                            planner.MANIPULATIONS)
 
 
 def slot_data_overlap(trajs: list[dict], slot_dir: Path) -> dict:
@@ -1253,9 +1000,8 @@ def slot_data_overlap(trajs: list[dict], slot_dir: Path) -> dict:
     not there."""
     if not (Path(slot_dir) / "train" / "seq.in").exists():
         return {}
-    from models import read_slot_split
     trained = {sentence_words(" ".join(ex.words)) for split in ("train", "dev")
-               if (Path(slot_dir) / split / "seq.in").exists() for ex in read_slot_split(Path(slot_dir), split)}
+               if (Path(slot_dir) / split / "seq.in").exists() for ex in models.read_slot_split(Path(slot_dir), split)}
     sentences = [sentence_words(d) for t in trajs for a in t.get("turk_annotations", {}).get("anns", [])
                  for d in a.get("high_descs", [])]
     shared = [w for w in sentences if w in trained]
@@ -1317,8 +1063,6 @@ def language_only_main(p, args) -> dict:
 
 def run_language_only(episodes: Path, lang_ckpt: Path, graph_path: Path | None, room_split: str, raw: bool,
                       slot_dir: Path) -> dict:
-    import models
-    import planner
     if not Path(episodes).exists():
         raise SystemExit(f"eval.py: --episodes {episodes}: no such file or directory")
     if not Path(lang_ckpt).exists():
@@ -1329,12 +1073,10 @@ def run_language_only(episodes: Path, lang_ckpt: Path, graph_path: Path | None, 
             raise SystemExit(f"eval.py: --graph {graph_path} does not exist; make it with `python train.py graph` "
                              "(or pass --no-graph)")
         graph = planner.load_graph(graph_path)
-    from house.alfred import read_trajectories, trajectory_room
-    trajs = read_trajectories(episodes)
+    trajs = alfred.read_trajectories(episodes)
     if room_split != "all":
-        from house.config import rooms
-        keep = set(rooms(room_split))
-        trajs = [t for t in trajs if trajectory_room(t) in keep]
+        keep = set(config.rooms(room_split))
+        trajs = [t for t in trajs if alfred.trajectory_room(t) in keep]
     model, tokenizer = models.load_joint_bert(lang_ckpt)
     print(f"language only: {len(trajs)} trajectories from {episodes} (rooms: {room_split}), "
           f"graph: {graph_path or 'none'}, {'raw' if raw else 'normalised'} sentences", flush=True)
@@ -1342,290 +1084,15 @@ def run_language_only(episodes: Path, lang_ckpt: Path, graph_path: Path | None, 
     return {"episodes_file": str(episodes), "rooms": room_split, "graph": str(graph_path), "raw": raw,
             "lang_ckpt": str(lang_ckpt), "trajectories": len(trajs), **m,
             "slot_data_overlap": slot_data_overlap(trajs, slot_dir)}
+#CLI
 
 
-def expert_exit_code(m: dict) -> int:
-    """0 for a complete run; 128 + the signal when interrupted; 1 when part of the input was
-    unreadable or no episode was evaluated (the figures cover less than the input)."""
-    if m["interrupted"]:
-        return 128 + signal.Signals[m["interrupted"]]
-    if m["input_errors"] or not m["evaluated"]:
-        print(f"eval.py: the figures cover only part of the input ({m['evaluated']} episodes evaluated); "
-              "see INPUT INCOMPLETE above", file=sys.stderr)
-        return 1
-    return 0
-
-
-def taskless_episode(number, seed=0):
-    """An episode in room `number` with the generator's random object placement, a random start and no
-    task: a room to act in (one instruction, tests)."""
-    import random
-    from house import alfred, scene as sc, sim, tasks
-    rng = random.Random(seed)
-    poses, _ = tasks.placed_objects(rng, number, tasks.GeneratorConfig())
-    cells = sorted(sim.House(f"FloorPlan{number}", 32, 32).reachable_cells)
-    cell = cells[rng.randrange(len(cells))]
-    record = {"task_id": "one_instruction", "task_type": "pick_and_place_simple",
-              "pddl_params": {"object_target": "", "parent_target": "", "toggle_target": "", "mrecep_target": "",
-                              "object_sliced": False},
-              "scene": {"scene_num": number, "floor_plan": f"FloorPlan{number}", "object_poses": poses,
-                        "object_toggles": [], "dirty_and_empty": False,
-                        "init_action": {"action": "TeleportFull", "horizon": 30, "rotateOnTeleport": True,
-                                        "rotation": rng.choice([0, 90, 180, 270]), "x": cell[0] * sc.GRID,
-                                        "y": sc.AGENT_Y, "z": cell[1] * sc.GRID}},
-              "plan": {"high_pddl": [], "low_actions": []}, "turk_annotations": {"anns": []}}
-    return alfred.episode_from_record(record, "one instruction")
-
-
-def one_instruction(scene_name, instruction, seed=0, gif=None, lang_ckpt=None, graph=None, max_steps=300,
-                    checkpoints=None):
-    """Run the agent on one instruction in one room from a random start: prints the parse, the
-    behaviours and every action with its result; with `gif`, writes the episode's frames."""
-    from house import config, scene as sc
-    from house import episode as ep
-    episode = taskless_episode(config.room_number(sc.normalize_scene(scene_name)), seed)
-    agent, flags = load_agent("MoViLan", "language", lang_ckpt, graph, checkpoints)
-    import planner
-    model, tokenizer = agent.language
-    for sentence, parse in zip([instruction], planner.parse_sentences(model, tokenizer, [instruction])):
-        print(f"parse: intent {parse.intent}; " + " ".join(f"{w}/{s}" for w, s in zip(parse.words, parse.slots)))
-    env = ep.EpisodeEnv(episode)
-    memory = agent.start("", [instruction])
-    for b in memory.behaviours:
-        print(f"behaviour: {b.subgoal} {b.branch} {b.objects} {b.note}")
-    frames = [env.event.frame.copy()]
-    view = observe(env, flags, 0)
-    shown = 0
-    while not env.done and env.steps < max_steps:
-        failed_before = len(env.failed)
-        action, memory = agent.act(view, memory)
-        for step, index, message in memory.log[shown:]:
-            print(f"  [{step}] {message}")
-        shown = len(memory.log)
-        if action == "Stop":
-            print(f"{env.steps:4d} Stop")
-            break
-        take(env, action)
-        view = observe(env, flags, failed_before)
-        frames.append(env.event.frame.copy())
-        name = action if isinstance(action, str) else f"{action[0]} (mask of {int(action[1].sum())} pixels)"
-        result = "ok" if view["lastActionSuccess"] else f"failed: {view['errorMessage']}"
-        print(f"{env.steps:4d} {name:40s} {result}")
-    if gif:
-        from PIL import Image
-        images = [Image.fromarray(f) for f in frames]
-        images[0].save(gif, save_all=True, append_images=images[1:], duration=150, loop=0)
-        print(f"wrote {gif}")
-    return 0
-
-
-def agent_main(p, args):
-    """The agent's jobs: the default benchmark, --episodes, --merge, one instruction."""
-    if args.merge:
-        if not args.out:
-            p.error("--merge needs --out all.json")
-        return merge_results(args.merge)
-    rows = [r.strip() for r in args.rows.split(",")] if args.rows else list(DEFAULT_ROWS)
-    for r in rows:
-        if r not in ROWS:
-            p.error(f"--rows: unknown row '{r}' (choose from: {', '.join(ROWS)})")
-    from house import alfred, config
-    if args.episodes is not None:
-        episodes, skipped = alfred.load_episodes(args.episodes)
-        for line in skipped:
-            print(line, file=sys.stderr)
-        if args.rooms and args.rooms != "all":
-            keep = set(config.rooms(args.rooms))
-            episodes = [e for e in episodes if e.scene["scene_num"] in keep]
-        data = str(args.episodes) + (f" (rooms {args.rooms})" if args.rooms else "")
-        about = {"split": args.rooms or "all", "episodes_file": str(args.episodes), "seed": args.seed or 0,
-                 "data_description": f"ALFRED trajectories of {args.episodes.name}, human instructions, "
-                                     f"built-in house, rooms {args.rooms or 'all'}"}
-    else:
-        split, seed = args.split or "test", args.seed
-        seed = config.AGENT_SPLITS[split][1] if seed is None else seed
-        n = args.n or 56
-        if n % 7:
-            raise UsageError(f"--n {n}: a multiple of 7 (one episode per task type), e.g. 7 or 14")
-        episodes = default_episodes(n // 7, split, seed)
-        data = f"generated benchmark (split {split}, seed {seed}, first annotation of each trajectory)"
-        about = {"split": split, "seed": seed,
-                 "data_description": f"generated instructions, built-in house, split {split}, seed {seed}"}
-    about.update(sample=args.sample, paper_description=PAPER_DESCRIPTION)
-    spec = {"parse": args.parse, "lang_ckpt": args.lang_ckpt, "graph": False if args.no_graph else args.graph,
-            "max_steps": args.max_steps, "checkpoints": args.checkpoints}
-    missing = missing_checkpoints(rows, spec)
-    if missing:
-        raise UsageError(missing[0])
-    sample_seed = (args.seed or 0) if args.episodes is not None else 0
-    result = eval_agent(episodes, data, rows, spec, args.workers, args.shard, args.sample, sample_seed,
-                        subgoals=args.subgoals, figures=args.figures, first_annotation=args.episodes is None)
-    result.update(about)
-    return result
-
-
-def add_agent_flags(p):
-    g = p.add_argument_group("the MoViLan agent (the default job, or --episodes PATH)")
-    g.add_argument("--rows", help=f"comma-separated ablation rows of: {', '.join(ROWS)} "
-                   f"(default: the first {len(DEFAULT_ROWS)})")
-    g.add_argument("--parse", default="language", choices=["language", "expert"],
-                   help="behaviours from the instruction (language module + rule tree), or from the "
-                        "expert's high-level plan (an execution-only upper bound, not a paper row) "
-                        "(default: %(default)s)")
-    g.add_argument("--subgoals", action="store_true", help="also Table 2 (sub-goal evaluation)")
-    g.add_argument("--max-steps", type=int, help="stop each episode after this many steps (default: ALFRED's "
-                                                  "1000; smaller only for smoke tests)")
-    g.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1),
-                   help="episodes in parallel processes (default: %(default)s, up to 2 cores)")
-    g.add_argument("--shard", metavar="i/n", help="run only pairs i, i+n, i+2n, ... (one slice of an array job)")
-    g.add_argument("--merge", nargs="+", type=Path, metavar="JSON", help="merge shard results into --out")
-    g.add_argument("--scene", help="one instruction: the room, e.g. FloorPlan301")
-    g.add_argument("--instruction", help="one instruction: the sentence the agent follows")
-    g.add_argument("--gif", type=Path, help="one instruction: write the episode's frames here")
-
-
-# Grounding: LingUNet's choice among 2+ instances of the target's type in view, on
-# expressions generated in unseen-room frames (house/grounding_data.py), with the ground-truth
-# instance masks (the figure measures the grounding, not the segmentation under it). A LingUNet
-# that reads the segmentation's classes gets the U-Net's (checkpoints/seg.pt), as the agent would.
+# ---------------------------------------------------------------------------------------
+# The command line: one parser, a function per job, and main's dispatch.
 # ---------------------------------------------------------------------------------------
 
-def eval_grounding(ckpt: Path, n: int = 300, seed: int = 0, split: str = "unseen", size: int | None = None) -> dict:
-    """Share of n expressions with 2+ same-type candidates in view whose chosen instance
-    (movilan.ground: the largest LingUNet probability mass) is the one the expression refers to,
-    and the chance level (mean of 1 / candidates)."""
-    import torch
-    import models
-    import movilan
-    from house import grounding_data
-    try:
-        model = movilan.load_grounding(ckpt)
-    except FileNotFoundError as e:
-        print(f"eval.py: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
-    right, chance, frames, last, feats, classes = 0, 0.0, 0, None, None, None
-    per_relation = {}
-    t0 = time.perf_counter()
-    done = 0
-    with torch.no_grad():
-        for ex in grounding_data.examples(split, 10 ** 9, seed, size=size):
-            if len(ex.candidates) < 2:
-                continue
-            if ex.rgb is not last:
-                last, frames = ex.rgb, frames + 1
-                x = torch.from_numpy(ex.rgb).permute(2, 0, 1)[None]
-                feats = models.backbone_features(model.backbone, x, model.lingunet.cfg.encoder_size)
-                if model.segmenter is not None:          # the U-Net's classes, not the true ones
-                    classes = model.segmenter.classify(x)[0]
-            kind = ex.instance_types[ex.target]
-            chosen = movilan.ground(model, ex.rgb, list(zip(ex.words, ex.slots)), ex.instances,
-                                    ex.instance_types, [kind], features=feats, classes=classes)
-            ok = chosen == ex.target
-            right += ok
-            chance += 1 / len(ex.candidates)
-            for rel in {r for r, _ in ex.relations}:
-                r = per_relation.setdefault(rel, [0, 0])
-                r[0] += ok
-                r[1] += 1
-            done += 1
-            if done % 50 == 0:
-                print(f"  grounding: {done}/{n} expressions ({time.perf_counter() - t0:.0f} s)", flush=True)
-            if done >= n:
-                break
-    return {"grounding": {"accuracy": right / max(1, done), "chance": chance / max(1, done), "frames": frames,
-                          "expressions": done, "split": split, "seed": seed, "checkpoint": str(ckpt),
-                          "per_relation": {k: v[0] / v[1] for k, v in sorted(per_relation.items())},
-                          "seconds": round(time.perf_counter() - t0, 1)}}
-
-
-def eval_pixel_comparison(bank: Path, n: int = 100, seed: int = 0, split: str = "unseen", size: int | None = None,
-                          max_types: int = 5) -> dict:
-    """Pixel comparison on frames of rooms(split): per frame, the target's type names the word (its
-    bank folder), one instance of each of up to max_types visible types are the candidates; right when
-    movilan.disambiguate_by_pixels picks the instance of the word's type (no threshold)."""
-    import models
-    import movilan
-    from house import grounding_data
-    backbone = models.load_efficientnet_lite0(models.EfficientNetLite0()).eval()
-    right = done = missing = 0
-    chance, last = 0.0, None
-    for ex in grounding_data.examples(split, 10 ** 9, seed, size=size):
-        if ex.rgb is last:
-            continue
-        last = ex.rgb
-        kind = ex.instance_types[ex.target]
-        word = models.normalize_word(models.class_name_words(kind))
-        one = {}
-        for i in [ex.target] + sorted(ex.instance_types):
-            t = ex.instance_types[i]
-            if t not in grounding_data.STUFF and t not in one and (ex.instances == i).sum() >= 100:
-                one[t] = i
-        cands = list(one.values())[:max_types]
-        if len(cands) < 2:
-            continue
-        try:
-            chosen = movilan.disambiguate_by_pixels(backbone, word, ex.rgb, ex.instances, cands, bank, threshold=-1.0)
-        except ValueError as e:
-            print(f"eval.py --image-bank: {e}", file=sys.stderr)
-            raise SystemExit(2) from None
-        if chosen is None:
-            missing += 1
-            continue
-        right += chosen == ex.target
-        chance += 1 / len(cands)
-        done += 1
-        if done >= n:
-            break
-    return {"pixel_comparison": {"accuracy": right / max(1, done), "chance": chance / max(1, done),
-                                 "frames": done, "words_not_in_bank": missing,
-                                 "bank": str(bank), "split": split}}
-
-
-SLOT_TAGS = {"target_obj": "T", "target_attri": "TA", "target_rel": "TR", "refinement_obj": "R",
-             "refinement_rel": "RR", "refinement_attri": "RA"}
-
-
-def grounding_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
-    """n unseen-room expressions with 2+ same-type candidates, one row each: the frame under its
-    expression (slot tags: T target_obj, R refinement_obj, RR refinement_rel, TA / RA attributes),
-    LingUNet's heat map over it, and the chosen instance (green: the one meant; red: another; the
-    other candidates outlined in grey). Written to `out` (PNG)."""
-    import numpy as np
-    from PIL import Image, ImageDraw
-    import movilan
-    from house import grounding_data
-    model = movilan.load_grounding(ckpt)
-    rows, seen = [], set()
-    for ex in grounding_data.examples("unseen", 10 ** 9, seed + 1):
-        if len(ex.candidates) < 2 or ex.room in seen:
-            continue
-        seen.add(ex.room)
-        words = list(zip(ex.words, ex.slots))
-        p = movilan.grounding_map(model, ex.rgb, words).numpy()
-        chosen = movilan.ground(model, ex.rgb, words, ex.instances, ex.instance_types, [ex.instance_types[ex.target]])
-        heat = (255 * p / p.max()).astype(np.uint8)
-        heat_rgb = (0.35 * ex.rgb + 0.65 * np.stack([heat, heat // 3, 255 - heat], -1)).astype(np.uint8)
-        pick = (0.4 * ex.rgb).astype(np.uint8)
-        for c in ex.candidates:
-            pick[ex.instances == c] = (0.5 * ex.rgb[ex.instances == c] + 60).astype(np.uint8)
-        pick[ex.instances == chosen] = (40, 200, 60) if chosen == ex.target else (220, 40, 40)
-        caption = " ".join(f"{w}/{SLOT_TAGS[s]}" if s in SLOT_TAGS else w for w, s in words)
-        band = Image.new("RGB", (3 * ex.rgb.shape[1], 22), (255, 255, 255))
-        ImageDraw.Draw(band).text((4, 5), caption, fill=(0, 0, 0))
-        rows.append(np.concatenate([np.asarray(band), np.concatenate([ex.rgb, heat_rgb, pick], 1)], 0))
-        if len(rows) == n:
-            break
-    save_rows(rows, out)
-
-
-def print_grounding_report(m: dict) -> None:
-    g = m["grounding"]
-    print(f"grounding on {g['expressions']} expressions with 2+ same-type candidates in {g['frames']} frames "
-          f"of rooms('{g['split']}'): {100 * g['accuracy']:.2f}% right (chance {100 * g['chance']:.2f}%)")
-    print("by relation used: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in g["per_relation"].items()))
-
-
-def main() -> int:
+def build_parser():
+    """Every flag of every job (an unknown flag is an error)."""
     p = argparse.ArgumentParser(
         description="Evaluate MoViLan modules. With no mode: the default job on the embedded "
                     "benchmark. Modes: --expert PATH replays ALFRED expert "
@@ -1718,6 +1185,32 @@ def main() -> int:
     add_debug_flag(p)
     add_language_only_flags(p)
     add_agent_flags(p)
+    return p
+
+
+def add_agent_flags(p):
+    g = p.add_argument_group("the MoViLan agent (the default job, or --episodes PATH)")
+    g.add_argument("--rows", help=f"comma-separated ablation rows of: {', '.join(ROWS)} "
+                   f"(default: the first {len(DEFAULT_ROWS)})")
+    g.add_argument("--parse", default="language", choices=["language", "expert"],
+                   help="behaviours from the instruction (language module + rule tree), or from the "
+                        "expert's high-level plan (an execution-only upper bound, not a paper row) "
+                        "(default: %(default)s)")
+    g.add_argument("--subgoals", action="store_true", help="also Table 2 (sub-goal evaluation)")
+    g.add_argument("--max-steps", type=int, help="stop each episode after this many steps (default: ALFRED's "
+                                                  "1000; smaller only for smoke tests)")
+    g.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1),
+                   help="episodes in parallel processes (default: %(default)s, up to 2 cores)")
+    g.add_argument("--shard", metavar="i/n", help="run only pairs i, i+n, i+2n, ... (one slice of an array job)")
+    g.add_argument("--merge", nargs="+", type=Path, metavar="JSON", help="merge shard results into --out")
+    g.add_argument("--scene", help="one instruction: the room, e.g. FloorPlan301")
+    g.add_argument("--instruction", help="one instruction: the sentence the agent follows")
+    g.add_argument("--gif", type=Path, help="one instruction: write the episode's frames here")
+
+
+def read_args(p):
+    """The flags, checked across jobs (in this order: the first problem found is the one reported), and
+    the --resume JSON when there is one."""
     args = p.parse_args()
     args.data_root = data_root(args.data_root)
     if args.resume is not None:
@@ -1743,88 +1236,176 @@ def main() -> int:
         args.seed = 0 if args.seed is None else args.seed
     resume = read_json(args.resume, "--resume") if args.resume is not None else None
     if args.threads:
-        import torch
         torch.set_num_threads(args.threads)
     if sum([args.expert is not None, args.slots is not None, args.mapping, args.perception, args.language_only,
             args.disambiguation is not None]) > 1:
         p.error("choose one mode: --expert, --slots, --mapping, --perception, --language-only or --disambiguation")
+    return args, resume
+
+
+def fail(message):
+    """A job's bad input (a missing file or checkpoint): one line on stderr and exit code 2."""
+    print(message, file=sys.stderr)
+    raise SystemExit(2)
+
+
+def compare_main(args) -> int:
+    differ = compare_results(*(read_json(path, "--compare") for path in args.compare))
+    for line in differ:
+        print(line)
+    print(f"{len(differ)} records differ between {args.compare[0]} and {args.compare[1]}")
+    return 1 if differ else 0
+
+
+def mapping_main(args) -> dict:
+    try:
+        metrics = eval_mapping(args.rooms or "unseen", args.n or 60, args.seed, args.gcn, args.figures, args.threads or 1)
+    except (FileNotFoundError, ValueError) as e:
+        fail(f"eval.py --mapping: {e}")
+    print_mapping_report(metrics)
+    return metrics
+
+
+def disambiguation_main(args) -> dict:
+    if not args.disambiguation.is_file():
+        fail(f"eval.py --disambiguation: {args.disambiguation} is not a file")
+    metrics = eval_disambiguation(args.disambiguation)
+    print_disambiguation_report(metrics)
+    return metrics
+
+
+def expert_main(args, resume) -> dict:
+    metrics = eval_expert(args.expert, args.sample, args.seed, args.size, resume=resume, backend=args.backend,
+                          look=args.look)
+    print_expert_report(metrics)
+    return metrics
+
+
+def perception_main(args) -> dict:
+    """--perception: the segmentation U-Net, then LingUNet's grounding (or, with --colour-lookup, the
+    colour table instead of both)."""
+    if args.colour_lookup:
+        metrics = eval_colour_lookup(args.rooms or "unseen", 240 if args.n is None else args.n, args.seed, args.look)
+        print_colour_lookup_report(metrics)
+        return metrics
+    metrics = eval_perception(args.seg_ckpt, 240 if args.n is None else args.n, args.seed,
+                              split=args.rooms or "unseen", exact_head=args.exact_head, look=args.look)
+    print_perception_report(metrics)
+    if args.seg_figure:
+        perception_figure(args.seg_ckpt, args.seg_figure, args.seed)
+    metrics.update(eval_grounding(args.lingunet_ckpt, 300 if args.n is None else args.n, args.seed,
+                                  args.rooms or "unseen", size=None if args.size == 300 else args.size))
+    print_grounding_report(metrics)
+    if args.ground_figure:
+        grounding_figure(args.lingunet_ckpt, args.ground_figure, args.seed)
+    return metrics
+
+
+def grounding_main(args) -> dict:
+    """--grounding: LingUNet's grounding, and with --image-bank pixel comparison."""
+    metrics = eval_grounding(args.lingunet_ckpt, 300 if args.n is None else args.n, args.seed,
+                             args.rooms or "unseen", size=None if args.size == 300 else args.size)
+    print_grounding_report(metrics)
+    if args.image_bank is not None:
+        if not args.image_bank.is_dir():
+            fail(f"eval.py --image-bank: {args.image_bank} is not a folder")
+        metrics.update(eval_pixel_comparison(args.image_bank, 100 if args.n is None else args.n, args.seed,
+                                             size=None if args.size == 300 else args.size))
+        print_pixel_comparison_report(metrics)
+    if args.ground_figure:
+        grounding_figure(args.lingunet_ckpt, args.ground_figure, args.seed)
+    return metrics
+
+
+def slots_main(args) -> dict:
+    try:
+        metrics = eval_slots(args.slots, args.ckpt, args.split or "test")
+    except (FileNotFoundError, ValueError) as e:   # checkpoint, pip package or data: one line
+        fail(f"eval.py --slots: {e}")
+    print_slot_report(metrics)
+    return metrics
+
+
+def one_instruction_main(p, args) -> int:
+    if not (args.instruction and args.scene):
+        p.error("one instruction needs both --scene and --instruction")
+    try:
+        return one_instruction(args.scene, args.instruction, args.seed, args.gif, args.lang_ckpt,
+                               False if args.no_graph else args.graph, args.max_steps or 300, args.checkpoints)
+    except (FileNotFoundError, ValueError) as e:
+        fail(f"eval.py: {e}")
+
+
+def agent_main(p, args) -> dict:
+    """The agent's jobs: the default benchmark, --episodes, --merge, one instruction."""
+    if args.merge:
+        if not args.out:
+            p.error("--merge needs --out all.json")
+        return merge_results(args.merge)
+    rows = [r.strip() for r in args.rows.split(",")] if args.rows else list(DEFAULT_ROWS)
+    for r in rows:
+        if r not in ROWS:
+            p.error(f"--rows: unknown row '{r}' (choose from: {', '.join(ROWS)})")
+    if args.episodes is not None:
+        episodes, skipped = alfred.load_episodes(args.episodes)
+        for line in skipped:
+            print(line, file=sys.stderr)
+        if args.rooms and args.rooms != "all":
+            keep = set(config.rooms(args.rooms))
+            episodes = [e for e in episodes if e.scene["scene_num"] in keep]
+        data = str(args.episodes) + (f" (rooms {args.rooms})" if args.rooms else "")
+        about = {"split": args.rooms or "all", "episodes_file": str(args.episodes), "seed": args.seed or 0,
+                 "data_description": f"ALFRED trajectories of {args.episodes.name}, human instructions, "
+                                     f"built-in house, rooms {args.rooms or 'all'}"}
+    else:
+        split, seed = args.split or "test", args.seed
+        seed = config.AGENT_SPLITS[split][1] if seed is None else seed
+        n = args.n or 56
+        if n % 7:
+            raise UsageError(f"--n {n}: a multiple of 7 (one episode per task type), e.g. 7 or 14")
+        episodes = default_episodes(n // 7, split, seed)
+        data = f"generated benchmark (split {split}, seed {seed}, first annotation of each trajectory)"
+        about = {"split": split, "seed": seed,
+                 "data_description": f"generated instructions, built-in house, split {split}, seed {seed}"}
+    about.update(sample=args.sample, paper_description=PAPER_DESCRIPTION)
+    spec = {"parse": args.parse, "lang_ckpt": args.lang_ckpt, "graph": False if args.no_graph else args.graph,
+            "max_steps": args.max_steps, "checkpoints": args.checkpoints}
+    missing = missing_checkpoints(rows, spec)
+    if missing:
+        raise UsageError(missing[0])
+    sample_seed = (args.seed or 0) if args.episodes is not None else 0
+    result = eval_agent(episodes, data, rows, spec, args.workers, args.shard, args.sample, sample_seed,
+                        subgoals=args.subgoals, figures=args.figures, first_annotation=args.episodes is None)
+    result.update(about)
+    return result
+
+
+def main() -> int:
+    p = build_parser()
+    args, resume = read_args(p)
     if args.compare:
-        differ = compare_results(*(read_json(path, "--compare") for path in args.compare))
-        for line in differ:
-            print(line)
-        print(f"{len(differ)} records differ between {args.compare[0]} and {args.compare[1]}")
-        return 1 if differ else 0
+        return compare_main(args)
     if args.mapping:
-        try:
-            metrics = eval_mapping(args.rooms or "unseen", args.n or 60, args.seed, args.gcn, args.figures, args.threads or 1)
-        except (FileNotFoundError, ValueError) as e:
-            print(f"eval.py --mapping: {e}", file=sys.stderr)
-            return 2
-        print_mapping_report(metrics)
+        metrics = mapping_main(args)
     elif args.language_only:
         metrics = language_only_main(p, args)
     elif args.disambiguation is not None:
-        if not args.disambiguation.is_file():
-            print(f"eval.py --disambiguation: {args.disambiguation} is not a file", file=sys.stderr)
-            return 2
-        metrics = eval_disambiguation(args.disambiguation)
-        print_disambiguation_report(metrics)
+        metrics = disambiguation_main(args)
     elif args.expert is not None:
-        metrics = eval_expert(args.expert, args.sample, args.seed, args.size, resume=resume, backend=args.backend,
-                              look=args.look)
-        print_expert_report(metrics)
-    elif args.perception and args.colour_lookup:
-        metrics = eval_colour_lookup(args.rooms or "unseen", 240 if args.n is None else args.n, args.seed, args.look)
-        print_colour_lookup_report(metrics)
+        metrics = expert_main(args, resume)
     elif args.perception:
-        metrics = eval_perception(args.seg_ckpt, 240 if args.n is None else args.n, args.seed,
-                                  split=args.rooms or "unseen", exact_head=args.exact_head, look=args.look)
-        print_perception_report(metrics)
-        if args.seg_figure:
-            perception_figure(args.seg_ckpt, args.seg_figure, args.seed)
-        metrics.update(eval_grounding(args.lingunet_ckpt, 300 if args.n is None else args.n, args.seed,
-                                      args.rooms or "unseen", size=None if args.size == 300 else args.size))
-        print_grounding_report(metrics)
-        if args.ground_figure:
-            grounding_figure(args.lingunet_ckpt, args.ground_figure, args.seed)
+        metrics = perception_main(args)
     elif args.grounding:
-        metrics = eval_grounding(args.lingunet_ckpt, 300 if args.n is None else args.n, args.seed,
-                                 args.rooms or "unseen", size=None if args.size == 300 else args.size)
-        print_grounding_report(metrics)
-        if args.image_bank is not None:
-            if not args.image_bank.is_dir():
-                print(f"eval.py --image-bank: {args.image_bank} is not a folder", file=sys.stderr)
-                return 2
-            metrics.update(eval_pixel_comparison(args.image_bank, 100 if args.n is None else args.n, args.seed,
-                                                 size=None if args.size == 300 else args.size))
-            pc = metrics["pixel_comparison"]
-            print(f"pixel comparison against {pc['bank']} on {pc['frames']} frames of rooms('{pc['split']}'): "
-                  f"{100 * pc['accuracy']:.2f}% right (chance {100 * pc['chance']:.2f}%; "
-                  f"{pc['words_not_in_bank']} words had no bank folder)")
-        if args.ground_figure:
-            grounding_figure(args.lingunet_ckpt, args.ground_figure, args.seed)
+        metrics = grounding_main(args)
     elif args.slots is not None:
-        try:
-            metrics = eval_slots(args.slots, args.ckpt, args.split or "test")
-        except (FileNotFoundError, ValueError) as e:   # checkpoint, pip package or data: one line
-            print(f"eval.py --slots: {e}", file=sys.stderr)
-            return 2
-        print_slot_report(metrics)
+        metrics = slots_main(args)
     elif args.instruction is not None or args.scene is not None:
-        if not (args.instruction and args.scene):
-            p.error("one instruction needs both --scene and --instruction")
-        try:
-            return one_instruction(args.scene, args.instruction, args.seed, args.gif, args.lang_ckpt,
-                                   False if args.no_graph else args.graph, args.max_steps or 300, args.checkpoints)
-        except (FileNotFoundError, ValueError) as e:
-            print(f"eval.py: {e}", file=sys.stderr)
-            return 2
+        return one_instruction_main(p, args)
     else:
         try:
             metrics = agent_main(p, args)
         except (FileNotFoundError, ValueError) as e:
-            print(f"eval.py: {e}", file=sys.stderr)
-            return 2
+            fail(f"eval.py: {e}")
         print_agent_report(metrics)
     replay = "evaluated" in metrics   # --expert counts what it read
     if args.out and (not replay or metrics["evaluated"] or metrics["partial"]):

@@ -1,0 +1,123 @@
+"""eval.py --expert: ALFRED's expert demonstrations (plan.low_actions) replayed in the built-in house
+through the episode wrapper the agent uses. Every record read is counted, finished episodes survive
+Ctrl-C / SIGTERM ("partial": true) and --resume continues from them."""
+import collections
+import signal
+import sys
+import time
+from pathlib import Path
+
+from house import alfred, episode
+from house.cli import UsageError
+
+
+def _episode_key(record_or_episode) -> str:
+    """Which episode a record is: its source ('file:line' or 'generated:split:seed:i')."""
+    r = record_or_episode
+    return r["source"] if isinstance(r, dict) else r.source
+
+
+def _resumed_records(previous: dict | None, settings: dict) -> list[dict]:
+    """The finished records of a --resume JSON, after checking it comes from the same job."""
+    if previous is None:
+        return []
+    for key, value in settings.items():
+        if previous.get(key) != value:
+            raise UsageError(f"--resume: that run has {key} {previous.get(key)!r}, this one {value!r}; "
+                             "resume with the same data, --sample, --seed and --size")
+    records = previous.get("records")
+    if not isinstance(records, list) or not all(isinstance(r, dict) and "source" in r for r in records):
+        raise UsageError("--resume: the file holds no per-episode records (written by eval.py --expert --out)")
+    return records
+
+
+def eval_expert(path: Path, sample: int = 0, seed: int = 0, size: int = 300, episodes=None,
+                resume: dict | None = None, backend: str = "inprocess", look: str = "plain") -> dict:
+    """Replay the expert plans of the episodes at `path` (ALFRED layout or .jsonl[.gz]), or of
+    already loaded `episodes`, skipping those `resume` (a previous run's JSON) has finished.
+    Ctrl-C / SIGTERM end the replay early: the figures of the finished episodes come back with
+    "partial": true and "interrupted" naming the signal."""
+    if episodes is None:
+        got = alfred.read_episodes(path)
+        episodes, read, skipped, errors = got.items, got.read, got.skipped, got.errors
+        data = str(Path(path).resolve())
+    else:
+        read, skipped, errors, data = len(episodes), [], [], str(path)
+    n_valid = len(episodes)
+    if sample:
+        episodes = alfred.fixed_sample(episodes, sample, seed)
+    settings = {"data": data, "sample": sample, "seed": seed, "size": size}
+    if look != "plain":   # the house's look (--look); plain runs keep their JSON as it was
+        settings["look"] = look
+    records = _resumed_records(resume, settings)
+    done = {_episode_key(r) for r in records}
+    todo = [e for e in episodes if _episode_key(e) not in done]
+    if not episodes:
+        raise UsageError(f"{path}: 0 episodes to evaluate (read {read} records, skipped {len(skipped)}"
+                         + "".join(f"; {n} {reason}" for reason, n in alfred.skip_reasons(skipped).items()) + ")")
+    print(f"replaying {len(todo)} expert demonstrations from {path} at {size}x{size}"
+          + (f" ({len(records)} already done)" if records else ""), flush=True)
+    t0, interrupted = time.perf_counter(), None
+    controller, hints = None, True   # --backend fifo / unity: one Controller for the whole replay
+    if backend != "inprocess":
+        from house.controller import open_backend   # imports ai2thor, which only these backends need
+        controller, hints = open_backend(backend, size, size, look=look)
+    try:
+        for n, ep in enumerate(todo):
+            try:
+                record = episode.replay_one(ep, size, size, controller, hints, look=look)
+            except (ValueError, KeyError) as err:   # the house cannot restore it
+                skipped.append(f"{ep.source}: {err}; skipped")
+                print(skipped[-1], file=sys.stderr)
+                continue
+            records.append(record)
+            if (n + 1) % 25 == 0:
+                print(f"  {n + 1}/{len(todo)} episodes, {sum(r['success'] for r in records)} succeeded "
+                      f"in all", file=sys.stderr, flush=True)
+    except KeyboardInterrupt as err:   # Ctrl-C, or SIGTERM through house.cli.cli_errors
+        interrupted = getattr(err, "signum", signal.SIGINT)
+    finally:
+        if controller is not None:
+            controller.stop()
+    seconds = time.perf_counter() - t0
+    failures = collections.Counter(r["failure"] for r in records if r.get("failure"))
+    return {**settings, "partial": interrupted is not None,
+            "interrupted": signal.Signals(interrupted).name if interrupted else None,
+            "read": read, "skipped": len(skipped), "skip_reasons": alfred.skip_reasons(skipped), "sampled_out": n_valid - len(episodes),
+            "evaluated": len(records), "input_errors": errors, **episode.summarize(records),
+            "failures": dict(failures.most_common()), "skipped_records": skipped,
+            "seconds": round(seconds, 1), "episodes_per_minute": round(60 * (len(records) - len(done)) / max(seconds, 1e-9), 1),
+            "records": records}
+
+
+def print_expert_report(m: dict) -> None:
+    note = f", PARTIAL: interrupted by {m['interrupted']}" if m["interrupted"] else ""
+    sampled = f", {m['sampled_out']} left out by --sample" if m["sampled_out"] else ""
+    print(f"{m['data']}: read {m['read']} records, skipped {m['skipped']}{sampled}, evaluated "
+          f"{m['evaluated']} episodes{note}; {m['seconds']} s ({m['episodes_per_minute']} episodes/min)")
+    for reason, n in m["skip_reasons"].items():
+        print(f"  skipped {n:4d}  {reason}")
+    for line in m["input_errors"]:
+        print(f"  INPUT INCOMPLETE: {line}")
+    print(f"success rate          {100 * m['success_rate']:6.2f}%  ({m['successes']}/{m['episodes']})")
+    print(f"goal-condition rate   {100 * m['goal_condition_rate']:6.2f}%  ({m['gc_satisfied']}/{m['gc_total']})")
+    print(f"{'task type':36s} {'episodes':>8s} {'SR':>7s} {'GC':>7s}")
+    for kind, r in m["per_type"].items():
+        print(f"{kind:36s} {r['episodes']:8d} {100 * r['success_rate']:7.2f} {100 * r['goal_condition_rate']:7.2f}")
+    if m["failures"]:
+        print("failure causes (first failed action of each failed episode):")
+        for cause, n in m["failures"].items():
+            print(f"  {n:4d}  {cause}")
+
+
+def expert_exit_code(m: dict) -> int:
+    """0 for a complete run; 128 + the signal when interrupted; 1 when part of the input was
+    unreadable or no episode was evaluated (the figures cover less than the input)."""
+    if m["interrupted"]:
+        return 128 + signal.Signals[m["interrupted"]]
+    if m["input_errors"] or not m["evaluated"]:
+        print(f"eval.py: the figures cover only part of the input ({m['evaluated']} episodes evaluated); "
+              "see INPUT INCOMPLETE above", file=sys.stderr)
+        return 1
+    return 0
+
