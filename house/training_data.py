@@ -1,15 +1,27 @@
-"""Training data of the perception networks as tensors, built from the house's ground-truth samples:
+"""Training data as train.py's subcommands assemble it from the house's ground-truth samples and from
+ALFRED's and MoViLan's files:
 
+    repair_labels, label_ids   JointBERT's intent and slot ids of slot-labelled sentences, misspelt
+                               labels of the MoViLan corpus read as the label they are one typo from
+    dihedral                   the 8 symmetries of the square, on the mapping GCN's panoramas
     SegBuffer, empty_buffer,   the segmentation U-Net's replay buffer of rendered frames (the frozen
-    render_into, sample_points encoder's maps, RGB, class labels) and the pixels each step is scored on
+    render_into, sample_points encoder's maps, RGB, class labels), the pixels each step is scored on,
+    seg_dev_scores             and the figures on frames of rooms('dev') its checkpoint stores
     GroundingSet, grounding_tensors, collect_crops
                                LingUNet's referring expressions (house/grounding_data.py) with the
                                backbone maps of their frames, and crops of the larger instances for
                                the image bank of pixel comparison
+    training_trajectories, chosen_annotations, plan_statistics, condense, choose_threshold
+                               the knowledge graph's material: ALFRED's trajectories of rooms('training'),
+                               the annotations it is mined from, where the plans find pickupable objects
+                               and what they open, the clusters of relation words ("picked" -> "pick")
 
-The networks are handed in (a model with `encode`, an `encode` function), so nothing of the agent is
-imported here; train.py binds them.
+The networks and the similarity are handed in (a model with `encode`, functions), so nothing of the
+agent is imported here; train.py binds them. No function here trains anything.
 """
+import collections
+import difflib
+import math
 import time
 from typing import NamedTuple
 
@@ -18,7 +30,67 @@ import torch
 import torch.nn.functional as F
 
 from house import grounding_data
-from house.samples import appearance_jitter, class_labels
+from house.alfred import read_trajectories, trajectory_room
+from house.config import rooms
+from house.samples import appearance_jitter, class_labels, perception_frames
+
+
+# ---------------------------------------------------------------------------------------------
+# JointBERT's targets [JointBERT §3.2]: one intent per sentence, one slot per word.
+
+def repair_labels(unknown: set[str], labels: list[str]) -> dict[str, str]:
+    """Misspelt label -> the one known label it is closest to (difflib ratio >= 0.85, e.g.
+    'refinemet_rel' -> 'refinement_rel'); a label near none, or near two, stays unknown."""
+    out = {}
+    for s in unknown:
+        close = difflib.get_close_matches(s, labels, n=2, cutoff=0.85)
+        if len(close) == 1 or (len(close) == 2 and difflib.SequenceMatcher(None, s, close[0]).ratio()
+                                > difflib.SequenceMatcher(None, s, close[1]).ratio() + 0.05):
+            out[s] = close[0]
+    return out
+
+
+def label_ids(examples: list, cfg, name: str) -> tuple[list, torch.Tensor, list[list[int]]]:
+    """Intent ids (N,) and slot ids per word of slot-labelled sentences (models.SlotExample) for the
+    labels of cfg (a models.JointBertConfig); unknown slot labels become -100 (no loss).
+
+    Sentences whose intent is not one of cfg.intent_labels are dropped. Both are reported
+    in one line (the MoViLan train split has a few misspelt slot labels, e.g. 'refinemet_rel').
+    """
+    intents = {label: i for i, label in enumerate(cfg.intent_labels)}
+    slots = {label: i for i, label in enumerate(cfg.slot_labels)}
+    kept = [ex for ex in examples if ex.intent in intents]
+    notes = []
+    if len(kept) < len(examples):
+        notes.append(f"dropped {len(examples) - len(kept)} sentences whose intent is not one of "
+                     f"{cfg.intent_labels}")
+    repairs = repair_labels({s for ex in kept for s in ex.slots if s not in slots}, cfg.slot_labels)
+    if repairs:
+        slots.update({typo: slots[label] for typo, label in repairs.items()})
+        n = sum(s in repairs for ex in kept for s in ex.slots)
+        notes.append(f"read {n} misspelt slot labels as the label they are one typo away from ("
+                     + ", ".join(f"{a}->{b}" for a, b in sorted(repairs.items())[:4])
+                     + (", ..." if len(repairs) > 4 else "") + ")")
+    unknown = sorted({s for ex in kept for s in ex.slots if s not in slots})
+    if unknown:
+        n = sum(s not in slots for ex in kept for s in ex.slots)
+        notes.append(f"left {n} words with a label outside the {len(cfg.slot_labels)} slots out of the "
+                     f"slot loss ({', '.join(unknown[:4])}{', ...' if len(unknown) > 4 else ''})")
+    if notes:
+        print(f"{name}: " + "; ".join(notes))
+    intent_ids = torch.tensor([intents[ex.intent] for ex in kept], dtype=torch.long)
+    slot_ids = [[slots.get(s, -100) for s in ex.slots] for ex in kept]
+    return kept, intent_ids, slot_ids
+
+
+# ---------------------------------------------------------------------------------------------
+# The mapping GCN's panoramas (house.samples.map_arrays) are augmented by the square's symmetries.
+
+def dihedral(x: torch.Tensor, k: int) -> torch.Tensor:
+    """One of the 8 symmetries of the square on (B, s, s, ...) maps: a 4-view panorama looks the
+    same turned by 90 degrees or mirrored, so each is a valid training sample."""
+    x = torch.rot90(x, k % 4, dims=(1, 2))
+    return torch.flip(x, dims=(2,)) if k >= 4 else x
 
 
 # ---------------------------------------------------------------------------------------------
@@ -71,6 +143,29 @@ def sample_points(labels: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Ten
     uniform = torch.randint(0, h * w, (b, n // 2))
     idx = torch.cat([uniform, balanced], 1)                                    # (B, n)
     return torch.stack([idx // w, idx % w], -1), flat.gather(1, idx)
+
+
+def seg_dev_scores(model, classes, n: int, seed: int) -> dict:
+    """Pixel accuracy and mIoU (classes present) of model.classify on n frames of rooms('dev'), plain and
+    jittered: the figures train.py seg stores in its checkpoint."""
+    k = len(classes)
+    conf = {"plain": np.zeros(k * k, np.int64), "jitter": np.zeros(k * k, np.int64)}
+    rng = np.random.default_rng(seed)
+    model.eval()
+    for f in perception_frames("dev", n, seed):
+        labels = class_labels(f, classes).ravel()
+        for mode in conf:
+            rgb = f.rgb if mode == "plain" else appearance_jitter(f.rgb, f.entity, rng)
+            pred = model.classify(torch.from_numpy(rgb).permute(2, 0, 1)[None])[0].numpy().ravel()
+            conf[mode] += np.bincount(labels * k + pred, minlength=k * k)
+    out = {}
+    for mode, c in conf.items():
+        c = c.reshape(k, k)
+        inter, gt, pred = np.diag(c), c.sum(1), c.sum(0)
+        present = gt > 0
+        out[mode] = {"pixel_accuracy": float(inter.sum() / c.sum()),
+                     "miou": float((inter[present] / (gt + pred - inter)[present]).mean())}
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -133,3 +228,82 @@ def collect_crops(bank: dict, ex, per_type: int, min_pixels: int = 400, side: in
             continue
         crop = ex.rgb[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
         bank.setdefault(kind, []).append(np.asarray(Image.fromarray(crop).resize((side, side))))
+
+
+# ---------------------------------------------------------------------------------------------
+# The knowledge graph's raw material [MoViLan, "Semantic object priors"]: ALFRED's human annotations
+# (parsed by the language module in train.py), the statistics of its expert plans, and the relation
+# words condensed into clusters by a similarity (handed in: planner.similarity in train.py).
+
+def training_trajectories(episodes, limit: int = 0) -> list:
+    """The ALFRED trajectories of `episodes` (a .jsonl.gz) in rooms('training'); with a limit, at most
+    that many, evenly spread over the file (it is sorted by task)."""
+    keep = set(rooms("training"))
+    trajs = [t for t in read_trajectories(episodes) if trajectory_room(t) in keep]
+    if limit and len(trajs) > limit:
+        trajs = trajs[::math.ceil(len(trajs) / limit)]
+    return trajs
+
+
+def chosen_annotations(trajs: list, per_trajectory: int, rng) -> list:
+    """(trajectory, annotation) pairs: up to per_trajectory annotations of each trajectory, drawn with rng."""
+    chosen = []
+    for traj in trajs:
+        anns = list(traj["turk_annotations"]["anns"])
+        rng.shuffle(anns)
+        chosen += [(traj, a) for a in anns[:per_trajectory]]
+    return chosen
+
+
+def plan_statistics(trajs: list) -> tuple[dict, collections.Counter]:
+    """Where the plans pick each pickupable type up from (type -> receptacle type -> count) and which
+    types the expert opens (type -> count): the plan's own statistics, no language involved."""
+    lies = collections.defaultdict(collections.Counter)
+    opened = collections.Counter()
+    for traj in trajs:
+        for h in traj["plan"]["high_pddl"]:
+            pa = h["planner_action"]
+            if pa.get("action") == "PickupObject" and pa.get("coordinateReceptacleObjectId"):
+                lies[pa["coordinateObjectId"][0]][pa["coordinateReceptacleObjectId"][0]] += 1
+        for low in traj["plan"]["low_actions"]:
+            api = low["api_action"]
+            if api.get("action") == "OpenObject":
+                opened[api["objectId"].split("|")[0]] += 1
+    return lies, opened
+
+
+def condense(words: dict, threshold: float, similarity) -> dict:
+    """Greedy clusters of relation words, most frequent first: a word joins the first cluster whose head
+    is at least `threshold` similar ("picked" -> "pick"), else heads its own. words: word -> count.
+    Returns word -> head."""
+    heads, head_of = [], {}
+    for w, _ in sorted(words.items(), key=lambda kv: (-kv[1], kv[0])):
+        h = next((h for h in heads if similarity(w, h) >= threshold), None)
+        if h is None:
+            heads.append(w)
+            h = w
+        head_of[w] = h
+    return head_of
+
+
+def choose_threshold(train_uses: list, held_uses: list, thresholds, similarity) -> tuple[float, dict]:
+    """The condensing threshold under which a relation's cluster best predicts, on held-out sentences,
+    the ALFRED sub-goal type of the sentence it came from (the cluster's majority type on the other
+    sentences; a held-out word joins the cluster of its most similar head above the threshold, else it
+    predicts nothing). uses: [(word, sub-goal type)]."""
+    counts = collections.Counter(w for w, _ in train_uses)
+    scores = {}
+    for th in thresholds:
+        head_of = condense(counts, th, similarity)
+        vote = collections.defaultdict(collections.Counter)
+        for w, kind in train_uses:
+            vote[head_of[w]][kind] += 1
+        heads = list(vote)
+        right = 0
+        for w, kind in held_uses:
+            h = head_of.get(w) or max(heads, key=lambda x: similarity(w, x), default=None)
+            if h is not None and (w in head_of or similarity(w, h) >= th):
+                right += vote[h].most_common(1)[0][0] == kind
+        scores[str(th)] = round(right / max(len(held_uses), 1), 4)
+    best = max(thresholds, key=lambda th: (scores[str(th)], -th))
+    return best, scores
