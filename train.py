@@ -12,7 +12,6 @@ import argparse
 import collections
 import json
 import math
-import os
 import shlex
 import subprocess
 import sys
@@ -34,7 +33,7 @@ from house.cli import add_debug_flag, atomic_write, check_output_path, cli_error
 from house.config import DATA_ROOT, data_root
 from house.training_data import (GroundingSet, choose_threshold, chosen_annotations, condense, dihedral, empty_buffer,
                                  grounding_tensors, label_ids, plan_statistics, render_into, sample_points,
-                                 seg_dev_scores, training_trajectories)
+                                 seg_dev_scores, training_trajectories, write_image_bank)
 
 ROOT = Path(__file__).resolve().parent
 
@@ -61,8 +60,7 @@ def save_atomic(obj: dict, path: Path) -> None:
 
 
 def git_commit() -> str:
-    """HEAD of the repository, "+dirty" when tracked files have uncommitted changes; "unknown"
-    outside git."""
+    """HEAD of the repository, "+dirty" when tracked files have uncommitted changes; "unknown" outside git."""
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
                               text=True, check=True).stdout.strip()
@@ -71,6 +69,34 @@ def git_commit() -> str:
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")
+
+
+def batch_loss(model, tokenizer, words: list[list[str]], intent_ids: torch.Tensor, slot_ids: list[list[int]],
+               max_len: int) -> torch.Tensor:
+    """The joint loss [JointBERT eq. 3] of one batch of sentences; words past max_len get no slot loss."""
+    batch = encode_words(tokenizer, words, max_len)
+    targets = torch.full(batch.word_mask.shape, -100, dtype=torch.long)   # (B, W)
+    for b, ids in enumerate(slot_ids):
+        n = batch.n_words[b]
+        targets[b, :n] = torch.tensor(ids[:n], dtype=torch.long)
+    intent_logits, slot_logits = model(batch.input_ids, batch.attention_mask, batch.word_starts)
+    return joint_loss(intent_logits, slot_logits, intent_ids, targets)
+
+
+def score_as_loaded(out: Path, weights: Path, vocab: Path, dev_dirs: list[Path], metrics: dict) -> dict:
+    """The figures of the checkpoint as it ships: loaded back (fp16 difference on the pretrained weights),
+    scored on dev and, reported only, on the test split of the dev data, and stored in it with `metrics`."""
+    shipped, tokenizer = load_joint_bert(out, weights, vocab)
+    for split, dirs in (("dev", dev_dirs), ("test", [d for d in dev_dirs if (d / "test" / "seq.in").exists()])):
+        examples = [ex for d in dirs for ex in read_slot_split(d, split)]
+        if examples:
+            scores = evaluate_examples(shipped, tokenizer, examples)
+            metrics[f"{split}_as_loaded"] = {k: v for k, v in scores.items() if k != "per_label"}
+            print(f"{split} (checkpoint as loaded): intent acc {100 * scores['intent_accuracy']:.2f}%  "
+                  f"slot F1 {100 * scores['slot_f1']:.2f}%  exact {100 * scores['exact_match']:.2f}%")
+    ckpt = torch.load(out, map_location="cpu", weights_only=True)
+    save_atomic({**ckpt, "metrics": metrics}, out)
+    return metrics
 
 
 def train_lang(train_dirs: list[Path], dev_dirs: list[Path], out: Path, model_cfg: JointBertConfig,
@@ -107,14 +133,8 @@ def train_lang(train_dirs: list[Path], dev_dirs: list[Path], out: Path, model_cf
         epoch_loss, n_batches = 0.0, 0
         for i in range(0, len(order), cfg.batch_size):
             idx = order[i:i + cfg.batch_size]
-            batch = encode_words(tokenizer, [train[j].words for j in idx], model_cfg.max_len)
-            targets = torch.full(batch.word_mask.shape, -100, dtype=torch.long)   # (B, W)
-            for b, j in enumerate(idx):
-                n = batch.n_words[b]                       # words past max_len get no loss
-                targets[b, :n] = torch.tensor(slot_ids[j][:n], dtype=torch.long)
-            intent_logits, slot_logits = model(batch.input_ids, batch.attention_mask,
-                                               batch.word_starts)
-            loss = joint_loss(intent_logits, slot_logits, intent_ids[idx], targets)
+            loss = batch_loss(model, tokenizer, [train[j].words for j in idx], intent_ids[idx],
+                              [slot_ids[j] for j in idx], model_cfg.max_len)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
@@ -152,19 +172,8 @@ def train_lang(train_dirs: list[Path], dev_dirs: list[Path], out: Path, model_cf
         if step >= total or stale >= cfg.patience:
             break
     seconds = time.perf_counter() - t0
-    # The figures of the checkpoint as it ships: loaded back (fp16 difference on the pretrained
-    # weights) and scored on dev and, reported only, on the test split of the dev data.
-    shipped, tokenizer = load_joint_bert(out, weights, vocab)
-    metrics = {**best, "train_loss_per_epoch": losses, "seconds": seconds}
-    for split, dirs in (("dev", dev_dirs), ("test", [d for d in dev_dirs if (d / "test" / "seq.in").exists()])):
-        examples = [ex for d in dirs for ex in read_slot_split(d, split)]
-        if examples:
-            scores = evaluate_examples(shipped, tokenizer, examples)
-            metrics[f"{split}_as_loaded"] = {k: v for k, v in scores.items() if k != "per_label"}
-            print(f"{split} (checkpoint as loaded): intent acc {100 * scores['intent_accuracy']:.2f}%  "
-                  f"slot F1 {100 * scores['slot_f1']:.2f}%  exact {100 * scores['exact_match']:.2f}%")
-    ckpt = torch.load(out, map_location="cpu", weights_only=True)
-    save_atomic({**ckpt, "metrics": metrics}, out)
+    metrics = score_as_loaded(out, weights, vocab, dev_dirs,
+                              {**best, "train_loss_per_epoch": losses, "seconds": seconds})
     print(f"done in {seconds:.0f} s; best epoch {best['epoch']} written to {out} "
           f"({out.stat().st_size / 1e6:.2f} MB)")
     return metrics
@@ -332,7 +341,6 @@ def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
     metrics = {**metrics, "train_loss_per_epoch": losses, "seconds": round(seconds, 1), "samples": len(data["p"])}
     save_atomic({"model": model.state_dict(), "config": asdict(model_cfg), "step": step, "metrics": metrics,
                  "train_config": asdict(cfg), "command": shlex.join(["python", *sys.argv]), "commit": git_commit()}, out)
-    os.chmod(out, 0o644)
     print(f"done in {seconds:.0f} s; wrote {out}")
     return metrics
 
@@ -417,9 +425,7 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
     frames = perception_frames("training", 10 ** 9, cfg.seed, cfg.frames_per_layout, cfg.frame_size or None,
                                aim_p=cfg.aim_p)
     side = cfg.frame_size or 300
-    with torch.no_grad():
-        shapes = [f.shape[1:] for f in model.encode(torch.zeros(1, 3, side, side))]
-    buffer = empty_buffer(cfg.buffer, shapes, side)
+    buffer = empty_buffer(model, cfg.buffer, side)
     print(f"train.py seg: {len(classes)} classes, {sum(p.numel() for p in params)} trained parameters, "
           f"at most {cfg.steps} steps of {cfg.batch_size} frames or {cfg.minutes:g} minutes, "
           f"{cfg.new_frames} new frames per step into a buffer of {cfg.buffer}, "
@@ -513,9 +519,8 @@ def seg_main(args) -> int:
         train_seg(args.out, SegmentationUNetConfig(encoder_size=args.encoder_size, decoder_channels=decoder,
                                                    head_channels=args.head_channels),
                   SegTrainConfig(steps=args.steps, minutes=args.minutes, batch_size=args.batch_size,
-                                 new_frames=args.new_frames,
-                                 lr=args.lr, jitter_p=args.jitter_p, dev_frames=args.dev_frames,
-                                 aim_p=args.aim_p, buffer=args.buffer,
+                                 new_frames=args.new_frames, lr=args.lr, jitter_p=args.jitter_p,
+                                 dev_frames=args.dev_frames, aim_p=args.aim_p, buffer=args.buffer,
                                  frame_size=args.frame_size, seed=args.seed),
                   command=" ".join(["python", "train.py", *sys.argv[1:]]))
     except FileNotFoundError as e:
@@ -561,19 +566,6 @@ def grounding_set(split: str, n: int, seed: int, backbone, encoder_size: int, ke
         return f, class_fractions(ids, len(segmenter.cfg.classes), f[1].shape[-2:]).half()
 
     return grounding_tensors(split, n, seed, encode, keep_frames, bank, bank_per_type, size)
-
-
-def write_image_bank(bank: dict, folder: Path) -> int:
-    """Write the crops as folder/<word>/<k>.png (word: the type's name as one lowercase word)."""
-    from PIL import Image
-    n = 0
-    for kind, crops in bank.items():
-        d = Path(folder) / normalize_word(class_name_words(kind))
-        d.mkdir(parents=True, exist_ok=True)
-        for k, crop in enumerate(crops):
-            Image.fromarray(crop).save(d / f"{k}.png")
-            n += 1
-    return n
 
 
 MIRRORED = {"left": "right", "right": "left"}
@@ -623,22 +615,11 @@ def grounding_dev_accuracy(model, data: GroundingSet, batch_size: int = 64) -> d
     return {"accuracy": right / max(1, len(amb)), "expressions": len(amb)}
 
 
-def train_lingunet(out: Path, model_cfg, cfg: LingUNetTrainConfig, bank_dir: Path | None = None,
-                   command: str = "", size: int | None = None, data_cache: Path | None = None,
-                   init: Path | None = None, segmentation: Path | None = None) -> dict:
-    """`segmentation`: a train.py seg checkpoint whose class per pixel LingUNet reads beside the
-    backbone maps (LingUNetConfig.classes), or None for the backbone maps alone."""
-    import numpy as np
-    from models import EfficientNetLite0, LingUNet, load_efficientnet_lite0, load_segmentation_unet
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-    t0 = time.perf_counter()
-    backbone = load_efficientnet_lite0(EfficientNetLite0()).eval()
-    segmenter = load_segmentation_unet(segmentation) if segmentation is not None else None
-    if segmenter is not None:
-        model_cfg = replace(model_cfg, classes=tuple(segmenter.cfg.classes))
-    bank = {} if bank_dir is not None else None
-    print(f"train.py lingunet: {torch.get_num_threads()} threads", flush=True)
+def lingunet_data(cfg: LingUNetTrainConfig, backbone, encoder_size: int, segmenter, with_bank: bool,
+                  size: int | None, data_cache: Path | None) -> tuple[GroundingSet, GroundingSet, dict | None]:
+    """The training and dev expressions, and the image bank's crops when with_bank: read from
+    data_cache when it exists, else generated (and written to data_cache when given)."""
+    bank = {} if with_bank else None
     if data_cache is not None and Path(data_cache).exists():
         cached = torch.load(data_cache, weights_only=False)
         train, dev, bank = cached["train"], cached["dev"], cached["bank"] if bank is not None else None
@@ -646,28 +627,53 @@ def train_lingunet(out: Path, model_cfg, cfg: LingUNetTrainConfig, bank_dir: Pat
         if segmenter is not None and train.classes is None:
             raise SystemExit(f"train.py lingunet: {data_cache} holds no segmentation classes; "
                              f"use another --data-cache (or --no-classes)")
-    else:
-        print(f"generating {cfg.examples} expressions in rooms('training') and {cfg.dev_examples} in "
-              f"rooms('dev')", flush=True)
-        train = grounding_set("training", cfg.examples, cfg.seed, backbone, model_cfg.encoder_size,
-                              bank=bank, bank_per_type=cfg.bank_per_type, size=size, segmenter=segmenter)
-        dev = grounding_set("dev", cfg.dev_examples, cfg.seed, backbone, model_cfg.encoder_size, size=size,
-                            segmenter=segmenter)
-        if data_cache is not None:
-            save_atomic({"train": train, "dev": dev, "bank": bank or {}}, data_cache)
+        return train, dev, bank
+    print(f"generating {cfg.examples} expressions in rooms('training') and {cfg.dev_examples} in "
+          f"rooms('dev')", flush=True)
+    train = grounding_set("training", cfg.examples, cfg.seed, backbone, encoder_size,
+                          bank=bank, bank_per_type=cfg.bank_per_type, size=size, segmenter=segmenter)
+    dev = grounding_set("dev", cfg.dev_examples, cfg.seed, backbone, encoder_size, size=size, segmenter=segmenter)
+    if data_cache is not None:
+        save_atomic({"train": train, "dev": dev, "bank": bank or {}}, data_cache)
+    return train, dev, bank
+
+
+def lingunet_model(model_cfg: LingUNetConfig, train: GroundingSet, init: Path | None):
+    """A LingUNet with an embedding per word of the training expressions' grounding slots, from `init`
+    when given (an earlier run on the same data, so the same vocabulary)."""
+    from models import LingUNet
     vocab = sorted({normalize_word(w) for words, slots in train.texts for w, s in zip(words, slots)
                     if s in model_cfg.slots} - {""})
-    model_cfg = replace(model_cfg, vocab=("[UNK]", *vocab))
-    model = LingUNet(model_cfg)
-    if init is not None:                     # go on from an earlier run on the same data (same vocabulary)
+    model = LingUNet(replace(model_cfg, vocab=("[UNK]", *vocab)))
+    if init is not None:
         start = torch.load(init, map_location="cpu", weights_only=True)
-        if tuple(start["config"]["vocab"]) != model_cfg.vocab:
+        if tuple(start["config"]["vocab"]) != model.cfg.vocab:
             raise SystemExit(f"train.py lingunet: --init {init} was trained with another vocabulary")
         model.load_state_dict(start["model"])
+    return model
+
+
+def train_lingunet(out: Path, model_cfg, cfg: LingUNetTrainConfig, bank_dir: Path | None = None,
+                   command: str = "", size: int | None = None, data_cache: Path | None = None,
+                   init: Path | None = None, segmentation: Path | None = None) -> dict:
+    """`segmentation`: a train.py seg checkpoint whose class per pixel LingUNet reads beside the
+    backbone maps (LingUNetConfig.classes), or None for the backbone maps alone."""
+    import numpy as np
+    from models import EfficientNetLite0, load_efficientnet_lite0, load_segmentation_unet
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    t0 = time.perf_counter()
+    backbone = load_efficientnet_lite0(EfficientNetLite0()).eval()
+    segmenter = load_segmentation_unet(segmentation) if segmentation is not None else None
+    if segmenter is not None:
+        model_cfg = replace(model_cfg, classes=tuple(segmenter.cfg.classes))
+    print(f"train.py lingunet: {torch.get_num_threads()} threads", flush=True)
+    train, dev, bank = lingunet_data(cfg, backbone, model_cfg.encoder_size, segmenter, bank_dir is not None, size, data_cache)
+    model = lingunet_model(model_cfg, train, init)
     amb = sum(m.shape[0] > 1 for m in train.masks)
     data_seconds = time.perf_counter() - t0
     print(f"data: {len(train.texts)} training expressions on {len(train.features[0])} frames "
-          f"({100 * amb / len(train.texts):.1f}% with 2+ candidates), {len(vocab)} words, "
+          f"({100 * amb / len(train.texts):.1f}% with 2+ candidates), {len(model.cfg.vocab) - 1} words, "
           f"{data_seconds:.0f} s; {sum(p.numel() for p in model.parameters())} parameters", flush=True)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     t1 = time.perf_counter()
@@ -710,11 +716,11 @@ def train_lingunet(out: Path, model_cfg, cfg: LingUNetTrainConfig, bank_dir: Pat
                "first_loss": losses[0][0], "last_loss": float(np.mean([l[0] for l in losses[-50:]])),
                "dev": best, "train_expressions": len(train.texts), "train_frames": len(train.features[0]),
                "train_ambiguous_share": amb / len(train.texts)}
-    save_atomic({"model": best_state, "config": asdict(model_cfg), "step": best["step"], "metrics": metrics,
+    save_atomic({"model": best_state, "config": asdict(model.cfg), "step": best["step"], "metrics": metrics,
                  "train_config": asdict(cfg), "command": command, "commit": git_commit()}, out)
-    os.chmod(out, 0o644)
     if bank is not None:
-        n = write_image_bank(bank, bank_dir)
+        # A type's folder is named as movilan looks it up: the type's name as one lowercase word.
+        n = write_image_bank(bank, bank_dir, lambda kind: normalize_word(class_name_words(kind)))
         print(f"image bank: {n} crops of {len(bank)} types from rooms('training') written to {bank_dir}")
     print(f"dev: {100 * best['accuracy']:.2f}% right (step {best['step']}); done in {seconds:.0f} s; wrote {out}")
     return metrics
@@ -776,8 +782,7 @@ def lingunet_main(args) -> int:
                                                 directions=not args.no_directions),
                        LingUNetTrainConfig(examples=args.examples, dev_examples=args.dev_examples,
                                            steps=args.steps, minutes=args.minutes, batch_size=args.batch_size,
-                                           lr=args.lr, choice_weight=args.choice_weight,
-                                           weight_decay=args.weight_decay,
+                                           lr=args.lr, choice_weight=args.choice_weight, weight_decay=args.weight_decay,
                                            eval_every=args.eval_every, seed=args.seed),
                        args.image_bank, command=" ".join(["python", "train.py", *sys.argv[1:]]), size=args.size,
                        data_cache=args.data_cache, init=args.init,
@@ -786,7 +791,6 @@ def lingunet_main(args) -> int:
         print(f"train.py lingunet: {e}", file=sys.stderr)
         return 2
     return 0
-
 
 
 # train.py graph: the name table and the knowledge graph [the paper's "Semantic object priors":

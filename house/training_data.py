@@ -7,7 +7,7 @@ ALFRED's and MoViLan's files:
     SegBuffer, empty_buffer,   the segmentation U-Net's replay buffer of rendered frames (the frozen
     render_into, sample_points encoder's maps, RGB, class labels), the pixels each step is scored on,
     seg_dev_scores             and the figures on frames of rooms('dev') its checkpoint stores
-    GroundingSet, grounding_tensors, collect_crops
+    GroundingSet, grounding_tensors, collect_crops, write_image_bank
                                LingUNet's referring expressions (house/grounding_data.py) with the
                                backbone maps of their frames, and crops of the larger instances for
                                the image bank of pixel comparison
@@ -23,6 +23,7 @@ import collections
 import difflib
 import math
 import time
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -105,8 +106,10 @@ class SegBuffer(NamedTuple):
     filled: list              # [number of slots filled]
 
 
-def empty_buffer(size: int, shapes: list, side: int) -> SegBuffer:
-    """A buffer of `size` frames of side x side pixels; `shapes`: the (C_i, h_i, w_i) of each encoder map."""
+def empty_buffer(model, size: int, side: int) -> SegBuffer:
+    """A buffer of `size` frames of side x side pixels, with room for each map of model.encode."""
+    with torch.no_grad():
+        shapes = [f.shape[1:] for f in model.encode(torch.zeros(1, 3, side, side))]
     return SegBuffer([torch.zeros(size, *s, dtype=torch.half) for s in shapes],
                      torch.zeros(size, 3, side, side, dtype=torch.uint8),
                      torch.zeros(size, -(-side // 2), -(-side // 2), dtype=torch.int64), [0])
@@ -228,6 +231,20 @@ def collect_crops(bank: dict, ex, per_type: int, min_pixels: int = 400, side: in
             continue
         crop = ex.rgb[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
         bank.setdefault(kind, []).append(np.asarray(Image.fromarray(crop).resize((side, side))))
+
+
+def write_image_bank(bank: dict, folder: Path, word) -> int:
+    """Write the crops as folder/<word(type)>/<k>.png; `word` names a type's folder as the agent looks
+    it up (train.py: its name as one lowercase word). Returns the number of crops written."""
+    from PIL import Image
+    n = 0
+    for kind, crops in bank.items():
+        d = Path(folder) / word(kind)
+        d.mkdir(parents=True, exist_ok=True)
+        for k, crop in enumerate(crops):
+            Image.fromarray(crop).save(d / f"{k}.png")
+            n += 1
+    return n
 
 
 # ---------------------------------------------------------------------------------------------
