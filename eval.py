@@ -29,16 +29,13 @@
 DATA is the data directory: --data-root DIR, else $MOVILAN_DATA, else DATA_ROOT (house/config.py).
 """
 import argparse
-import collections
 import json
 import multiprocessing as mp
 import os
-import random
 import signal
 import sys
 import time
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -46,18 +43,24 @@ import torch
 import models
 import movilan
 import planner
-from house import alfred, config, grounding_data, maps, scene as sc, sim, subgoals, tasks
+from house import alfred, config, maps, scene as sc, subgoals
 from house import episode as ep
+from house.benchmark import (alfred_benchmark, episode_pairs, expert_behaviours, generated_benchmark, shard_of,
+                             taskless_episode)
 from house.cli import (UsageError, add_debug_flag, check_output_path, cli_errors, natural_int, open_checkpoint,
                        positive_int, read_json, write_json)
 from house.config import DATA_ROOT, data_root
-from house.pictures import (draw_episode, figure_point, grounding_row, mapping_figures, save_gif, save_rows,
-                            segmentation_row)
-from house.replay import eval_expert, expert_exit_code, print_expert_report
-from house.samples import (JitterConfig, appearance_jitter, class_labels, map_samples, perception_frames,
-                           segmentation_classes)
-from house.scoring import (class_ious, eval_colour_lookup, instance_recall, language_metrics, map_scores,
-                           score_behaviour, sentence_words, summarize_rows)
+from house.pictures import (draw_episode, draw_grounding_figure, draw_segmentation_figure, figure_point,
+                            mapping_figures, save_gif)
+from house.replay import eval_expert, expert_exit_code, mask_centre, print_expert_report
+from house.reports import (PAPER_DESCRIPTION, print_agent_report, print_colour_lookup_report,
+                           print_disambiguation_report, print_grounding_report, print_language_report,
+                           print_mapping_report, print_perception_report, print_pixel_comparison_report,
+                           print_slot_report)
+from house.samples import JitterConfig, map_samples
+from house.scoring import (agent_results, annotation_scores, disambiguation_scores, eval_colour_lookup,
+                           grounding_scores, language_metrics, mapping_table, pixel_comparison_scores,
+                           segmentation_scores, slot_data_overlap)
 
 ROOT = Path(__file__).resolve().parent
 CHECKPOINTS = ROOT / "checkpoints"
@@ -82,45 +85,6 @@ DEFAULT_ROWS = ("MoViLan", "MoViLan + PerfectMap")
 """The rows `python eval.py` prints (the paper's Table 1: the agent and its + PerfectMap ablation); the
 others come with --rows: + GTSeg, the projection-only map, and both ground-truth stand-ins at once (what
 the behaviours and the planner alone reach)."""
-PAPER_DESCRIPTION = "ALFRED tests_unseen, human instructions, Unity AI2-THOR"
-"""What the paper's Table 1 and 2 figures were measured on (printed beside ours, which differ)."""
-PAPER_TABLE1 = {"MoViLan": {"success_rate": 0.37, "goal_condition_rate": 0.45},
-                "MoViLan + PerfectMap": {"success_rate": 0.60, "goal_condition_rate": 0.72}}
-PAPER_TABLE2 = {}   # the paper's sub-goal figures are not in the text this repository was built from
-
-
-class OracleBehaviour(NamedTuple):
-    """A behaviour written from the expert's high-level plan (--parse expert): what a perfect parse of
-    each sentence gives. Same fields as planner.Behaviour."""
-    subgoal: str
-    branch: str
-    objects: tuple
-    actions: tuple = ()
-    toggle: str = ""
-    words: dict = {}
-    sentence: str = ""
-    note: str = ""
-    close: tuple = ()
-
-
-def expert_behaviours(episode, types, sentences=()):
-    """The behaviours of an episode's high_pddl, its lower-case arguments mapped to the room's types."""
-    by_lower = {t.lower(): t for t in types}
-    by_lower.update({t.lower() + "sliced": t + "Sliced" for t in types})
-    out = []
-    for i, h in enumerate(episode.plan["high_pddl"]):
-        d = h["discrete_action"]
-        name, args = d["action"], [by_lower.get(a, a) for a in d.get("args", [])]
-        if name == "NoOp":
-            continue
-        if name in ("HeatObject", "CoolObject", "CleanObject"):
-            args = args[:1] + [{"HeatObject": "Microwave", "CoolObject": "Fridge", "CleanObject": "SinkBasin"}[name]]
-        if name == "SliceObject":
-            args = args[:1] + ["Knife"]
-        objects = tuple((a, "ButterKnife") if a == "Knife" else (a,) for a in args)
-        sentence = sentences[i] if i < len(sentences) else ""
-        out.append(OracleBehaviour(name, "expert", objects, sentence=sentence))
-    return out
 
 
 TRAIN_COMMANDS = {"lang.pt": LANG_COMMAND, "graph.json": "python train.py graph", "gcn.pt": "python train.py gcn",
@@ -314,18 +278,14 @@ def seen_type(agent, view, event, object_id):
     """The type the row's own segmentation gives the object the expert is about to pick up: the label at
     the pixel of its drawn mask nearest the mask's centre (the agent is told what it holds as it would
     see it, never the house's type). '' when the object is not in the frame or the pixel is unlabelled."""
-    colour = next((c for c, name in event.color_to_object_id.items() if name == object_id), None)
-    if colour is None:
+    pixel = mask_centre(event, object_id)
+    if pixel is None:
         return ""
-    rows, cols = np.nonzero((event.instance_segmentation_frame == np.asarray(colour)).all(-1))
-    if not len(rows):
-        return ""
-    k = int(np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2))
     if "instances" in view:
         instances, types = view["instances"], view["instance_types"]
     else:
         instances, types = agent.segmenter(view["rgb"], view["depth"])
-    return types.get(int(np.asarray(instances)[rows[k], cols[k]]), "")
+    return types.get(int(np.asarray(instances)[pixel]), "")
 
 
 def run_subgoals(pairs, row, spec, log=sys.stdout):
@@ -353,11 +313,6 @@ def run_subgoals(pairs, row, spec, log=sys.stdout):
     except KeyboardInterrupt:   # Table 1 and the sub-goals done so far are kept and written
         print(f"  [Table 2] interrupted: {len(records)} sub-goals kept", file=log, flush=True)
     return records
-
-
-def episode_pairs(episodes):
-    """Every (trajectory, annotation) pair, as ALFRED's leaderboard counts them."""
-    return [(e, i) for e in episodes for i in range(max(1, len(e.annotations)))]
 
 
 def agent_records(pairs, row, spec, figures=None, log=sys.stdout):
@@ -401,70 +356,6 @@ def agent_records(pairs, row, spec, figures=None, log=sys.stdout):
     return records
 
 
-def agent_results(records, rows, data, seconds, subgoal_records=()):
-    summaries = summarize_rows(records, rows)
-    first = next((r for r in rows if r in summaries), None)
-    result = {"data": data, "rows": list(rows), "seconds": round(seconds, 1)}
-    if first is not None:
-        result.update({k: summaries[first][k] for k in ("success_rate", "goal_condition_rate", "plw_success_rate",
-                                                         "plw_goal_condition_rate", "episodes", "per_type",
-                                                         "failures", "success_ci", "goal_condition_ci")})
-    result["ablations"] = summaries
-    result["subgoals"] = subgoal_rates(subgoal_records)
-    result["records"] = list(records)
-    result["subgoal_records"] = list(subgoal_records)
-    return result
-
-
-def subgoal_rates(records):
-    rates = {}
-    for kind in planner.SUBGOALS:
-        mine = [r for r in records if r["subgoal"] == kind]
-        if mine:
-            rates[kind] = sum(r["success"] for r in mine) / len(mine)
-    return rates
-
-
-def print_agent_report(m):
-    print(f"\n{m['data']}: {m.get('episodes', 0)} episodes, {m['seconds']} s")
-    print("Table 1 (task success SR, goal conditions GC, path-length weighted; 95% Wilson intervals)")
-    print(f"  ours:  {m.get('data_description', m['data'])}")
-    print(f"  paper: {m.get('paper_description', PAPER_DESCRIPTION)} (a different benchmark: compare with care)")
-    print(f"{'row':28s} {'SR':>6s} {'95% CI':>13s} {'GC':>6s} {'95% CI':>13s} {'PLW-SR':>7s} {'PLW-GC':>7s}  paper SR / GC")
-    for row, s in m["ablations"].items():
-        paper = PAPER_TABLE1.get(row)
-        ref = f"{100 * paper['success_rate']:.0f} / {100 * paper['goal_condition_rate']:.0f}" if paper else "-"
-        lo, hi = s["success_ci"]
-        glo, ghi = s["goal_condition_ci"]
-        print(f"{row:28s} {100 * s['success_rate']:6.1f} [{100 * lo:4.1f}, {100 * hi:5.1f}] "
-              f"{100 * s['goal_condition_rate']:6.1f} [{100 * glo:4.1f}, {100 * ghi:5.1f}] "
-              f"{100 * s['plw_success_rate']:7.1f} {100 * s['plw_goal_condition_rate']:7.1f}  {ref}")
-    first = next(iter(m["ablations"].values()), None)
-    if first:
-        print(f"\nper task type ({m['rows'][0]})")
-        print(f"{'task type':36s} {'episodes':>8s} {'SR':>7s} {'GC':>7s}")
-        for kind, r in first["per_type"].items():
-            print(f"{kind:36s} {r['episodes']:8d} {100 * r['success_rate']:7.1f} {100 * r['goal_condition_rate']:7.1f}")
-        if first["failures"]:
-            print("failure causes (first behaviour given up, else first failed action)")
-            for cause, n in list(first["failures"].items())[:12]:
-                print(f"  {n:4d}  {cause}")
-    if m["subgoals"]:
-        print("\nTable 2 (sub-goal success)")
-        for kind, rate in m["subgoals"].items():
-            n = sum(r["subgoal"] == kind for r in m["subgoal_records"])
-            paper = PAPER_TABLE2.get(kind)
-            print(f"{kind:14s} {100 * rate:6.1f}  ({n} sub-goals)  paper {'-' if paper is None else f'{100 * paper:.0f}'}")
-
-
-def shard_of(pairs, shard):
-    """Pairs i with i % n == k of shard 'k/n'."""
-    k, n = (int(x) for x in shard.split("/"))
-    if not 0 <= k < n:
-        raise ValueError(f"--shard {shard}: expected i/n with 0 <= i < n")
-    return [p for i, p in enumerate(pairs) if i % n == k]
-
-
 def one_torch_thread():
     """A worker process computes on one thread (N workers on N cores, not N x N threads), leaves Ctrl-C
     to the parent (which writes the partial results) and ends quietly when the pool stops it."""
@@ -497,7 +388,7 @@ def eval_agent(episodes, data, rows, spec, workers=1, shard=None, sample=0, seed
     t0 = time.perf_counter()
     records = run_rows(pairs, rows, spec, workers, figures)
     subgoal_records = run_subgoals(pairs, rows[0], spec) if subgoals else []
-    result = agent_results(records, rows, data, time.perf_counter() - t0, subgoal_records)
+    result = agent_results(records, rows, data, time.perf_counter() - t0, subgoal_records, planner.SUBGOALS)
     result["parse"] = spec["parse"]
     return result
 
@@ -508,7 +399,7 @@ def merge_results(paths):
     rows = parts[0]["rows"]
     records = [r for p in parts for r in p["records"]]
     subs = [r for p in parts for r in p.get("subgoal_records", [])]
-    return agent_results(records, rows, parts[0]["data"], sum(p["seconds"] for p in parts), subs)
+    return agent_results(records, rows, parts[0]["data"], sum(p["seconds"] for p in parts), subs, planner.SUBGOALS)
 
 
 def compare_results(a: dict, b: dict) -> list[str]:
@@ -527,34 +418,6 @@ def compare_results(a: dict, b: dict) -> list[str]:
                          f"{x['agent_steps']} steps -> {'success' if y['success'] else 'failure'} in "
                          f"{y['agent_steps']} steps")
     return lines
-
-
-def default_episodes(n_per_type=8, split="test", seed=None):
-    """A generated benchmark of the agent (house/config.py AGENT_SPLITS): n_per_type episodes per task
-    type in the split's rooms, at the split's seed unless another is given."""
-    rooms, split_seed = config.AGENT_SPLITS[split]
-    seed = split_seed if seed is None else seed
-    records = tasks.generate(7 * n_per_type, rooms, seed)
-    return [alfred.episode_from_record(r, f"generated:{rooms}:{seed}:{i}") for i, r in enumerate(records)]
-
-
-def taskless_episode(number, seed=0):
-    """An episode in room `number` with the generator's random object placement, a random start and no
-    task: a room to act in (one instruction, tests)."""
-    rng = random.Random(seed)
-    poses, _ = tasks.placed_objects(rng, number, tasks.GeneratorConfig())
-    cells = sorted(sim.House(f"FloorPlan{number}", 32, 32).reachable_cells)
-    cell = cells[rng.randrange(len(cells))]
-    record = {"task_id": "one_instruction", "task_type": "pick_and_place_simple",
-              "pddl_params": {"object_target": "", "parent_target": "", "toggle_target": "", "mrecep_target": "",
-                              "object_sliced": False},
-              "scene": {"scene_num": number, "floor_plan": f"FloorPlan{number}", "object_poses": poses,
-                        "object_toggles": [], "dirty_and_empty": False,
-                        "init_action": {"action": "TeleportFull", "horizon": 30, "rotateOnTeleport": True,
-                                        "rotation": rng.choice([0, 90, 180, 270]), "x": cell[0] * sc.GRID,
-                                        "y": sc.AGENT_Y, "z": cell[1] * sc.GRID}},
-              "plan": {"high_pddl": [], "low_actions": []}, "turk_annotations": {"anns": []}}
-    return alfred.episode_from_record(record, "one instruction")
 
 
 def one_instruction(scene_name, instruction, seed=0, gif=None, lang_ckpt=None, graph=None, max_steps=300,
@@ -609,46 +472,10 @@ def eval_slots(slot_dir: Path, ckpt: Path, split: str = "test") -> dict:
             "seconds": round(time.perf_counter() - t0, 2), **metrics}
 
 
-def print_slot_report(m: dict) -> None:
-    print(f"{m['data']} [{m['split']}], {m['n_sentences']} sentences, checkpoint {m['ckpt']}")
-    print(f"intent accuracy  {100 * m['intent_accuracy']:6.2f}%")
-    print(f"slot F1          {100 * m['slot_f1']:6.2f}%  (precision {100 * m['slot_precision']:.2f}%, "
-          f"recall {100 * m['slot_recall']:.2f}%)")
-    print(f"exact match      {100 * m['exact_match']:6.2f}%  (intent and every slot right)")
-    print(f"{'label':18s} {'P':>7s} {'R':>7s} {'F1':>7s} {'spans':>6s}")
-    for lab, s in m["per_label"].items():
-        print(f"{lab:18s} {100 * s['precision']:7.2f} {100 * s['recall']:7.2f} "
-              f"{100 * s['f1']:7.2f} {s['support']:6d}")
-
-
-# eval.py --disambiguation FILE: label comparison on alternative names of house objects.
-# FILE is a TSV, one row per name: word<TAB>true type<TAB>candidate types, comma-separated
-# (the classes in view); blank lines and lines starting with '#' are skipped.
+# eval.py --disambiguation FILE: label comparison on alternative names of house objects (FILE's
+# format: house/scoring.py read_disambiguation_rows).
 
 DISAMBIGUATION_LIST = ROOT / "tests" / "alternative_names.tsv"
-
-
-def read_disambiguation_rows(path: Path) -> list[tuple[int, str, str, list[str]]]:
-    """(line number, word, true type, candidates) per well-formed row; each bad row is reported on
-    one line naming the file and the line, and left out."""
-    rows = []
-    for i, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), 1):
-        if not line.strip() or line.startswith("#"):
-            continue
-        fields = line.split("\t")
-        if len(fields) != 3:
-            print(f"{path}:{i}: skipped, expected 3 tab-separated fields (word, true type, candidate "
-                  f"types), found {len(fields)}")
-            continue
-        word, true_type, candidates = (f.strip() for f in fields)
-        candidates = [c.strip() for c in candidates.split(",") if c.strip()]
-        if not any(ch.isalnum() for ch in word):
-            print(f"{path}:{i}: skipped, the word {word!r} has no letter or digit")
-        elif true_type not in candidates:
-            print(f"{path}:{i}: skipped, the true type {true_type!r} is not among the candidates {candidates}")
-        else:
-            rows.append((i, word, true_type, candidates))
-    return rows
 
 
 def eval_disambiguation(path: Path) -> dict:
@@ -656,38 +483,10 @@ def eval_disambiguation(path: Path) -> dict:
     most similar candidate is the true type (the paper's rule); with the agent's "not in view" threshold,
     also the share answered right and, on each row with its true type taken out, the share answered
     "not in view"."""
-    rows = read_disambiguation_rows(path)
-    t0 = time.perf_counter()
-    best = [movilan.disambiguate(word, candidates, threshold=-1.0) for _, word, _, candidates in rows]
-    seconds = time.perf_counter() - t0
-    kept = [movilan.disambiguate(word, candidates) for _, word, _, candidates in rows]
-    absent = [movilan.disambiguate(word, [c for c in candidates if c != true]) for _, word, true, candidates in rows]
-    wrong = [{"line": i, "word": w, "true": t, "answer": a} for (i, w, t, _), a in zip(rows, best) if a != t]
-    n = max(1, len(rows))
-    return {"disambiguation": {
-        "accuracy": (len(rows) - len(wrong)) / n, "rows": len(rows), "file": str(path),
-        "threshold": movilan.LABEL_THRESHOLD,
-        "accuracy_with_threshold": sum(a == r[2] for a, r in zip(kept, rows)) / n,
-        "not_in_view_when_absent": sum(a is None for a in absent) / n,
-        "wrong": wrong, "ms_per_row": round(1000 * seconds / n, 1)}}
-
-
-def print_disambiguation_report(m: dict) -> None:
-    d = m["disambiguation"]
-    print(f"{d['file']}: {d['rows']} rows, label comparison")
-    print(f"disambiguation accuracy {100 * d['accuracy']:6.2f}%  ({d['rows'] - len(d['wrong'])}/{d['rows']}, "
-          f"the most similar candidate; {d['ms_per_row']} ms per row)")
-    print(f"with the 'not in view' threshold {d['threshold']}: {100 * d['accuracy_with_threshold']:.2f}% right; "
-          f"true type taken out: {100 * d['not_in_view_when_absent']:.2f}% answered 'not in view'")
-    for w in d["wrong"]:
-        print(f"  line {w['line']:3d}  {w['word']!r}: {w['answer']} (true {w['true']})")
+    return {"disambiguation": disambiguation_scores(path, movilan.disambiguate, movilan.LABEL_THRESHOLD)}
 
 
 # eval.py --mapping: the paper's mapping table (projection alone vs projection + GCN)
-
-PAPER_MAPPING = {"projection": {"navigable": 0.651, "big": 0.623, "medium": 0.602, "small": 0.553},
-                 "gcn": {"navigable": 0.955, "big": 0.932, "medium": 0.914, "small": 0.896}}
-
 
 MAP_ROOM_SPLITS = {"unseen": "unseen", "seen": "training", "dev": "dev"}
 
@@ -705,49 +504,20 @@ def eval_mapping(split="unseen", n=60, seed=0, ckpt=None, figures=None, threads=
                                lambda views, target: movilan.project_panorama(views, target, cfg),
                                placements=split == "seen", progress=max(n // 4, 1), keep_views=1 if figures else 0))
     p = np.stack([s["p"] for s in samples])
-    truth = np.stack([s["truth"] for s in samples])
-    groups = [s["group"] for s in samples]
-    observed = p[..., :3].sum(-1) > 0
+    observed = p[..., :3].sum(-1) > 0   # a cell with evidence: floor, target or obstacle hits
     proj = movilan.projection_labels(p)
     with torch.no_grad():
         logp = torch.cat([gcn(torch.from_numpy(movilan.gcn_features(p[i:i + 32]))) for i in range(0, len(p), 32)])
-    refined = logp.argmax(-1).reshape(truth.shape).numpy()
-    out = {"projection": map_scores(proj, truth, groups, observed), "gcn": map_scores(refined, truth, groups, observed),
-           "samples": len(samples), "rooms": split, "seed": seed, "checkpoint": str(ckpt),
-           "targets": {g: groups.count(g) for g in ("big", "medium", "small")},
-           "unobserved_navigable": float(((truth == movilan.NAVIGABLE) & ~observed).sum()
-                                         / max((truth == movilan.NAVIGABLE).sum(), 1)),
+    refined = logp.argmax(-1).reshape(p.shape[:3]).numpy()
+    out = {**mapping_table(samples, proj, refined, observed, {"rooms": split, "seed": seed, "checkpoint": str(ckpt)}),
            "seconds": round(time.perf_counter() - t0, 1)}
     if figures:
         out["figures"] = mapping_figures(Path(figures), samples[:1], proj[:1], refined[:1], split, seed)
     return out
 
 
-def print_mapping_report(m: dict) -> None:
-    pj, gc = m["projection"], m["gcn"]
-    pct = lambda x: f"{100 * x:5.1f}"
-    print(f"{m['samples']} panoramas in the {m['rooms']} rooms ({m['targets']}), {m['seconds']} s; "
-          f"{pct(m['unobserved_navigable'])}% of the navigable cells get no evidence")
-    print(f"{'recall (mean ± std over samples)':34s} {'projection':>16s} {'+ GCN':>16s}   paper: proj  GCN")
-    for k in ("navigable", "big", "medium", "small"):
-        label = k if k == "navigable" else f"target, {k}"
-        print(f"  {label:32s} {pct(pj['recall'][k])} ± {pct(pj['recall_std'][k])}  "
-              f"{pct(gc['recall'][k])} ± {pct(gc['recall_std'][k])}   "
-              f"{pct(PAPER_MAPPING['projection'][k])} {pct(PAPER_MAPPING['gcn'][k])}")
-    for k in ("navigable", "target"):
-        print(f"  {'precision, ' + k:32s} {pct(pj['precision'][k]):>16s} {pct(gc['precision'][k]):>16s}")
-    print(f"  {'cell accuracy':32s} {pct(pj['cell_accuracy']):>16s} {pct(gc['cell_accuracy']):>16s}")
-    print(f"  {'mean IoU (4 classes)':32s} {pct(pj['miou']):>16s} {pct(gc['miou']):>16s}")
-    print(f"on the {pct(pj['observed']['share_of_cells'])}% of cells with evidence:")
-    for k in ("navigable", "big", "medium", "small"):
-        print(f"  {'recall, ' + k:32s} {pct(pj['observed']['recall'][k]):>16s} {pct(gc['observed']['recall'][k]):>16s}")
-    print(f"  {'cell accuracy':32s} {pct(pj['observed']['cell_accuracy']):>16s} "
-          f"{pct(gc['observed']['cell_accuracy']):>16s}")
-
-
-# Perception: the segmentation figures (mIoU, small-object mIoU, instance recall) on frames of
-# house/samples.py (random reachable poses, the generator's random object placements, appearance
-# jitter); train.py seg draws its frames from the same sampler, in rooms('training').
+# Perception: the segmentation figures on frames of house/samples.py (house/scoring.py
+# segmentation_scores); train.py seg draws its frames from the same sampler, in rooms('training').
 
 def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unseen",
                     jitter: JitterConfig | None = None, exact_head: bool = False,
@@ -755,45 +525,23 @@ def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unsee
     """The segmentation figures on n frames of rooms(split), plain and jittered (`jitter`: default
     JitterConfig()); `exact_head`: the U-Net's head on every pixel instead of coarse to fine
     (SegmentationUNet.classify)."""
-    jitter = jitter or JitterConfig()
     try:
         model = models.load_segmentation_unet(ckpt)
     except FileNotFoundError as e:
-        print(f"eval.py --perception: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+        fail(f"eval.py --perception: {e}")
     classes = model.cfg.classes
-    small = set(segmentation_classes()[1])
-    k = len(classes)
-    conf = {"plain": np.zeros(k * k, np.int64), "jitter": np.zeros(k * k, np.int64)}
-    recall = {"plain": [0, 0], "jitter": [0, 0]}
-    rng = np.random.default_rng(seed)
+
+    def segment(rgb, depth):   # the agent's way: the U-Net's classes, then instances split by depth
+        x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
+        pred = model.classify(x, exact=exact_head)[0].numpy()
+        return (pred, *movilan.split_instances(pred, depth, classes, rgb=rgb))
+
     t0 = time.perf_counter()
     print(f"perception: {n} frames from rooms('{split}') (seed {seed}), {ckpt}", flush=True)
     with torch.no_grad():
-        for i, frame in enumerate(perception_frames(split, n, seed, look=look)):
-            labels = class_labels(frame, classes)
-            for mode in ("plain", "jitter"):
-                rgb = frame.rgb if mode == "plain" else appearance_jitter(frame.rgb, frame.entity, rng, jitter)
-                x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
-                pred = model.classify(x, exact=exact_head)[0].numpy()
-                conf[mode] += np.bincount(labels.ravel() * k + pred.ravel(), minlength=k * k)
-                instances, types = movilan.split_instances(pred, frame.depth, classes, rgb=rgb)
-                m, t = instance_recall(frame, instances, types)
-                recall[mode][0] += m
-                recall[mode][1] += t
-            if (i + 1) % 20 == 0 or i + 1 == n:
-                print(f"  {i + 1}/{n} frames ({time.perf_counter() - t0:.0f} s)", flush=True)
-    iou, miou, miou_small = class_ious(conf["plain"], classes, small)
-    _, j_miou, j_small = class_ious(conf["jitter"], classes, small)
-    return {"segmentation": {
-        "miou": miou, "miou_small": miou_small,
-        "instance_recall": recall["plain"][0] / max(recall["plain"][1], 1),
-        "per_class_iou": dict(sorted(iou.items())), "frames": n,
-        "jitter": {"miou": j_miou, "miou_small": j_small,
-                   "instance_recall": recall["jitter"][0] / max(recall["jitter"][1], 1)},
-        "instances": recall["plain"][1], "split": split, "seed": seed, "checkpoint": str(ckpt),
-        "exact_head": exact_head,
-        "seconds": round(time.perf_counter() - t0, 1)}}
+        scores = segmentation_scores(segment, classes, split, n, seed, jitter or JitterConfig(), look,
+                                     {"checkpoint": str(ckpt), "exact_head": exact_head})
+    return {"segmentation": {**scores, "seconds": round(time.perf_counter() - t0, 1)}}
 
 
 def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
@@ -801,31 +549,13 @@ def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
     rooms (one row each), written to `out` (PNG). Class colours: a fixed palette per class id."""
     model = models.load_segmentation_unet(ckpt)
     classes = model.cfg.classes
-    rows = []
-    for frame in perception_frames("unseen", n, seed + 1):
+
+    def segment(rgb, depth):
         with torch.no_grad():
-            pred = model.classify(torch.from_numpy(frame.rgb).permute(2, 0, 1)[None])[0].numpy()
-        instances, _ = movilan.split_instances(pred, frame.depth, classes, rgb=frame.rgb)
-        rows.append(segmentation_row(frame.rgb, pred, class_labels(frame, classes), instances, len(classes)))
-    save_rows(rows, out)
+            pred = model.classify(torch.from_numpy(rgb).permute(2, 0, 1)[None])[0].numpy()
+        return (pred, *movilan.split_instances(pred, depth, classes, rgb=rgb))
 
-
-def print_perception_report(m: dict) -> None:
-    s = m["segmentation"]
-    print(f"segmentation on {s['frames']} frames of rooms('{s['split']}'): "
-          f"{len(s['per_class_iou'])} classes present, {s['instances']} visible instances")
-    print(f"{'':10s} {'mIoU':>7s} {'small':>7s} {'inst. recall':>13s}")
-    for name, r in (("plain", s), ("jittered", s["jitter"])):
-        print(f"{name:10s} {100 * r['miou']:6.2f}% {100 * r['miou_small']:6.2f}% {100 * r['instance_recall']:12.2f}%")
-    worst = sorted(s["per_class_iou"].items(), key=lambda kv: kv[1])[:8]
-    print("lowest IoU: " + ", ".join(f"{name} {100 * v:.1f}" for name, v in worst))
-
-
-def print_colour_lookup_report(m: dict) -> None:
-    c = m["colour_lookup"]
-    print(f"colour lookup ({c['look']} look): {c['training_frames']} training-room frames -> "
-          f"{c['frames']} frames of rooms('{c['split']}'): pixel accuracy {100 * c['pixel_accuracy']:.1f}%, "
-          f"mIoU {100 * c['miou']:.1f} over {c['types']} types")
+    draw_segmentation_figure(segment, classes, out, seed, n)
 
 
 # Grounding: LingUNet's choice among 2+ instances of the target's type in view, on
@@ -840,41 +570,19 @@ def eval_grounding(ckpt: Path, n: int = 300, seed: int = 0, split: str = "unseen
     try:
         model = movilan.load_grounding(ckpt)
     except FileNotFoundError as e:
-        print(f"eval.py: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
-    right, chance, frames, last, feats, classes = 0, 0.0, 0, None, None, None
-    per_relation = {}
-    t0 = time.perf_counter()
-    done = 0
+        fail(f"eval.py: {e}")
+
+    def encode(rgb):   # once per frame: the backbone's features and, when LingUNet reads them, the U-Net's classes
+        x = torch.from_numpy(rgb).permute(2, 0, 1)[None]
+        classes = model.segmenter.classify(x)[0] if model.segmenter is not None else None
+        return models.backbone_features(model.backbone, x, model.lingunet.cfg.encoder_size), classes
+
+    def choose(ex, encoded):
+        return movilan.ground(model, ex.rgb, list(zip(ex.words, ex.slots)), ex.instances, ex.instance_types,
+                              [ex.instance_types[ex.target]], features=encoded[0], classes=encoded[1])
+
     with torch.no_grad():
-        for ex in grounding_data.examples(split, 10 ** 9, seed, size=size):
-            if len(ex.candidates) < 2:
-                continue
-            if ex.rgb is not last:
-                last, frames = ex.rgb, frames + 1
-                x = torch.from_numpy(ex.rgb).permute(2, 0, 1)[None]
-                feats = models.backbone_features(model.backbone, x, model.lingunet.cfg.encoder_size)
-                if model.segmenter is not None:          # the U-Net's classes, not the true ones
-                    classes = model.segmenter.classify(x)[0]
-            kind = ex.instance_types[ex.target]
-            chosen = movilan.ground(model, ex.rgb, list(zip(ex.words, ex.slots)), ex.instances,
-                                    ex.instance_types, [kind], features=feats, classes=classes)
-            ok = chosen == ex.target
-            right += ok
-            chance += 1 / len(ex.candidates)
-            for rel in {r for r, _ in ex.relations}:
-                r = per_relation.setdefault(rel, [0, 0])
-                r[0] += ok
-                r[1] += 1
-            done += 1
-            if done % 50 == 0:
-                print(f"  grounding: {done}/{n} expressions ({time.perf_counter() - t0:.0f} s)", flush=True)
-            if done >= n:
-                break
-    return {"grounding": {"accuracy": right / max(1, done), "chance": chance / max(1, done), "frames": frames,
-                          "expressions": done, "split": split, "seed": seed, "checkpoint": str(ckpt),
-                          "per_relation": {k: v[0] / v[1] for k, v in sorted(per_relation.items())},
-                          "seconds": round(time.perf_counter() - t0, 1)}}
+        return {"grounding": grounding_scores(encode, choose, n, seed, split, size, {"checkpoint": str(ckpt)})}
 
 
 def eval_pixel_comparison(bank: Path, n: int = 100, seed: int = 0, split: str = "unseen", size: int | None = None,
@@ -883,38 +591,16 @@ def eval_pixel_comparison(bank: Path, n: int = 100, seed: int = 0, split: str = 
     bank folder), one instance of each of up to max_types visible types are the candidates; right when
     movilan.disambiguate_by_pixels picks the instance of the word's type (no threshold)."""
     backbone = models.load_efficientnet_lite0(models.EfficientNetLite0()).eval()
-    right = done = missing = 0
-    chance, last = 0.0, None
-    for ex in grounding_data.examples(split, 10 ** 9, seed, size=size):
-        if ex.rgb is last:
-            continue
-        last = ex.rgb
-        kind = ex.instance_types[ex.target]
-        word = models.normalize_word(models.class_name_words(kind))
-        one = {}
-        for i in [ex.target] + sorted(ex.instance_types):
-            t = ex.instance_types[i]
-            if t not in grounding_data.STUFF and t not in one and (ex.instances == i).sum() >= 100:
-                one[t] = i
-        cands = list(one.values())[:max_types]
-        if len(cands) < 2:
-            continue
+
+    def choose(ex, candidates):
+        word = models.normalize_word(models.class_name_words(ex.instance_types[ex.target]))
         try:
-            chosen = movilan.disambiguate_by_pixels(backbone, word, ex.rgb, ex.instances, cands, bank, threshold=-1.0)
+            return movilan.disambiguate_by_pixels(backbone, word, ex.rgb, ex.instances, candidates, bank,
+                                                  threshold=-1.0)
         except ValueError as e:
-            print(f"eval.py --image-bank: {e}", file=sys.stderr)
-            raise SystemExit(2) from None
-        if chosen is None:
-            missing += 1
-            continue
-        right += chosen == ex.target
-        chance += 1 / len(cands)
-        done += 1
-        if done >= n:
-            break
-    return {"pixel_comparison": {"accuracy": right / max(1, done), "chance": chance / max(1, done),
-                                 "frames": done, "words_not_in_bank": missing,
-                                 "bank": str(bank), "split": split}}
+            fail(f"eval.py --image-bank: {e}")
+
+    return {"pixel_comparison": pixel_comparison_scores(choose, n, seed, split, size, max_types, bank)}
 
 
 def grounding_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
@@ -923,32 +609,10 @@ def grounding_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
     LingUNet's heat map over it, and the chosen instance (green: the one meant; red: another; the
     other candidates outlined in grey). Written to `out` (PNG)."""
     model = movilan.load_grounding(ckpt)
-    rows, seen = [], set()
-    for ex in grounding_data.examples("unseen", 10 ** 9, seed + 1):
-        if len(ex.candidates) < 2 or ex.room in seen:
-            continue
-        seen.add(ex.room)
-        words = list(zip(ex.words, ex.slots))
-        p = movilan.grounding_map(model, ex.rgb, words).numpy()
-        chosen = movilan.ground(model, ex.rgb, words, ex.instances, ex.instance_types, [ex.instance_types[ex.target]])
-        rows.append(grounding_row(ex.rgb, words, p, ex.instances, ex.candidates, chosen, ex.target))
-        if len(rows) == n:
-            break
-    save_rows(rows, out)
-
-
-def print_grounding_report(m: dict) -> None:
-    g = m["grounding"]
-    print(f"grounding on {g['expressions']} expressions with 2+ same-type candidates in {g['frames']} frames "
-          f"of rooms('{g['split']}'): {100 * g['accuracy']:.2f}% right (chance {100 * g['chance']:.2f}%)")
-    print("by relation used: " + ", ".join(f"{k} {100 * v:.1f}%" for k, v in g["per_relation"].items()))
-
-
-def print_pixel_comparison_report(m: dict) -> None:
-    pc = m["pixel_comparison"]
-    print(f"pixel comparison against {pc['bank']} on {pc['frames']} frames of rooms('{pc['split']}'): "
-          f"{100 * pc['accuracy']:.2f}% right (chance {100 * pc['chance']:.2f}%; "
-          f"{pc['words_not_in_bank']} words had no bank folder)")
+    draw_grounding_figure(
+        lambda ex, words: movilan.grounding_map(model, ex.rgb, words).numpy(),
+        lambda ex, words: movilan.ground(model, ex.rgb, words, ex.instances, ex.instance_types,
+                                         [ex.instance_types[ex.target]]), out, seed, n)
 
 
 # eval.py --language-only: instructions -> behaviours scored against ALFRED's plan.high_pddl,
@@ -961,75 +625,17 @@ def eval_language(trajs: list[dict], model, tokenizer, graph, raw: bool = False,
     texts = sorted({s for t in trajs for a in t["turk_annotations"]["anns"] for s in [a["task_desc"], *a["high_descs"]]})
     parsed = dict(zip(texts, planner.parse_sentences(model, tokenizer, texts, raw=raw)))
     parse_seconds = time.perf_counter() - t0
-    rows, annotations, episodes_right = [], 0, 0
-    counts = collections.Counter()
-    for traj in trajs:
-        gold = alfred.gold_subgoals(traj)
-        for ann in traj["turk_annotations"]["anns"]:
-            annotations += 1
-            descs = ann["high_descs"]
-            goal = parsed[ann["task_desc"]]
-            per_sentence = planner.annotation_behaviours(goal if goal.words else None, [parsed[s] for s in descs],
-                                                         graph, cfg, descs)
-            if len(descs) > len(gold):
-                counts["annotations_with_more_sentences_than_subgoals"] += 1
-            elif len(descs) < len(gold):
-                counts["annotations_with_fewer_sentences_than_subgoals"] += 1
-            right = True
-            for i, g in enumerate(gold):
-                if i >= len(descs):
-                    r = {"type": False, "arg": False, "top2": False, "pred": "NoOp", "pred_args": [], "gold": g[0],
-                         "gold_args": g[1], "reason": "no sentence for this sub-goal"}
-                else:
-                    b = planner.main_behaviour(per_sentence[i])
-                    r = score_behaviour(b, g, planner.NAVIGATION_ONLY)
-                    if b.subgoal == "NoOp":
-                        r["reason"] = b.note or "nothing doable"
-                    r["sentence"] = descs[i]
-                rows.append(r)
-                right = right and r["type"] and (r["arg"] or r["gold"] not in planner.MANIPULATIONS)
-            episodes_right += right
-    return language_metrics(rows, annotations, episodes_right, counts, parse_seconds, time.perf_counter() - t0,
+
+    def sentence_behaviours(ann):   # the rule tree over the annotation; per sentence, what stands for it
+        goal, descs = parsed[ann["task_desc"]], ann["high_descs"]
+        per_sentence = planner.annotation_behaviours(goal if goal.words else None, [parsed[s] for s in descs],
+                                                     graph, cfg, descs)
+        return [planner.main_behaviour(b) for b in per_sentence]
+
+    rows, annotations, right, counts = annotation_scores(trajs, sentence_behaviours, planner.NAVIGATION_ONLY,
+                                                         planner.MANIPULATIONS)
+    return language_metrics(rows, annotations, right, counts, parse_seconds, time.perf_counter() - t0,
                             planner.MANIPULATIONS)
-
-
-def slot_data_overlap(trajs: list[dict], slot_dir: Path) -> dict:
-    """How many step sentences of `trajs` appear word for word among the sentences the language module
-    trains and stops on (the slot data's train and dev splits in `slot_dir`, where `python train.py lang
-    --slot-data` usually reads them): sentences it may have learnt by heart. Empty when the slot data is
-    not there."""
-    if not (Path(slot_dir) / "train" / "seq.in").exists():
-        return {}
-    trained = {sentence_words(" ".join(ex.words)) for split in ("train", "dev")
-               if (Path(slot_dir) / split / "seq.in").exists() for ex in models.read_slot_split(Path(slot_dir), split)}
-    sentences = [sentence_words(d) for t in trajs for a in t.get("turk_annotations", {}).get("anns", [])
-                 for d in a.get("high_descs", [])]
-    shared = [w for w in sentences if w in trained]
-    return {"slot_data": str(slot_dir), "sentences": len(sentences), "in_slot_data": len(shared),
-            "distinct_in_slot_data_8_words": len({w for w in shared if len(w) >= 8})}
-
-
-def print_language_report(m: dict) -> None:
-    print(f"{m['sentences']} sentences scored ({m['annotations']} annotations) in {m['seconds']:.1f} s "
-          f"(parsing {m['parse_seconds']:.1f} s)")
-    for key in ("subgoal_type_accuracy", "manipulation_argument_accuracy", "manipulation_argument_top2_accuracy",
-                "goto_argument_accuracy", "episode_accuracy"):
-        print(f"  {key:38s} {m[key]}%")
-    print(f"  {'sub-goal':14s} {'count':>6s} {'type':>7s} {'arg':>7s} {'arg top2':>9s}")
-    for kind, f in m["per_subgoal"].items():
-        print(f"  {kind:14s} {f['count']:6d} {f['type_accuracy']:7.2f} {f['argument_accuracy']:7.2f} "
-              f"{f['argument_top2_accuracy']:9.2f}")
-    print("  most common confusions:")
-    for k, n in m["confusions"].items():
-        print(f"    {n:5d}  {k}")
-    for k in ("annotations_with_more_sentences_than_subgoals", "annotations_with_fewer_sentences_than_subgoals"):
-        if k in m:
-            print(f"  {k.replace('_', ' ')}: {m[k]}")
-    o = m.get("slot_data_overlap")
-    if o:
-        print(f"  {o['in_slot_data']} of {o['sentences']} step sentences appear word for word in the language "
-              f"module's training sentences ({o['slot_data']} train + dev; {o['distinct_in_slot_data_8_words']} "
-              f"distinct ones of 8+ words)")
 
 
 def add_language_only_flags(p) -> None:
@@ -1051,12 +657,8 @@ def add_language_only_flags(p) -> None:
 def language_only_main(p, args) -> dict:
     if args.episodes is None:
         p.error("--language-only needs --episodes PATH")
-    try:
-        m = run_language_only(args.episodes, args.lang_ckpt, None if args.no_graph else args.graph, args.rooms or "all",
-                              args.raw, args.data_root / "movilan_slots")
-    except SystemExit as e:
-        print(e, file=sys.stderr)
-        sys.exit(2)
+    m = run_language_only(args.episodes, args.lang_ckpt, None if args.no_graph else args.graph, args.rooms or "all",
+                          args.raw, args.data_root / "movilan_slots")
     print_language_report(m)
     return m
 
@@ -1064,14 +666,14 @@ def language_only_main(p, args) -> dict:
 def run_language_only(episodes: Path, lang_ckpt: Path, graph_path: Path | None, room_split: str, raw: bool,
                       slot_dir: Path) -> dict:
     if not Path(episodes).exists():
-        raise SystemExit(f"eval.py: --episodes {episodes}: no such file or directory")
+        fail(f"eval.py: --episodes {episodes}: no such file or directory")
     if not Path(lang_ckpt).exists():
-        raise SystemExit(f"eval.py: --lang-ckpt {lang_ckpt} does not exist; make it with `{LANG_COMMAND}`")
+        fail(f"eval.py: --lang-ckpt {lang_ckpt} does not exist; make it with `{LANG_COMMAND}`")
     graph = None
     if graph_path is not None:
         if not Path(graph_path).exists():
-            raise SystemExit(f"eval.py: --graph {graph_path} does not exist; make it with `python train.py graph` "
-                             "(or pass --no-graph)")
+            fail(f"eval.py: --graph {graph_path} does not exist; make it with `python train.py graph` "
+                 "(or pass --no-graph)")
         graph = planner.load_graph(graph_path)
     trajs = alfred.read_trajectories(episodes)
     if room_split != "all":
@@ -1083,8 +685,7 @@ def run_language_only(episodes: Path, lang_ckpt: Path, graph_path: Path | None, 
     m = eval_language(trajs, model, tokenizer, graph, raw=raw)
     return {"episodes_file": str(episodes), "rooms": room_split, "graph": str(graph_path), "raw": raw,
             "lang_ckpt": str(lang_ckpt), "trajectories": len(trajs), **m,
-            "slot_data_overlap": slot_data_overlap(trajs, slot_dir)}
-#CLI
+            "slot_data_overlap": slot_data_overlap(trajs, slot_dir, models.read_slot_split)}
 
 
 # ---------------------------------------------------------------------------------------
@@ -1293,20 +894,15 @@ def perception_main(args) -> dict:
     print_perception_report(metrics)
     if args.seg_figure:
         perception_figure(args.seg_ckpt, args.seg_figure, args.seed)
-    metrics.update(eval_grounding(args.lingunet_ckpt, 300 if args.n is None else args.n, args.seed,
-                                  args.rooms or "unseen", size=None if args.size == 300 else args.size))
-    print_grounding_report(metrics)
-    if args.ground_figure:
-        grounding_figure(args.lingunet_ckpt, args.ground_figure, args.seed)
-    return metrics
+    return {**metrics, **grounding_main(args, image_bank=False)}
 
 
-def grounding_main(args) -> dict:
-    """--grounding: LingUNet's grounding, and with --image-bank pixel comparison."""
+def grounding_main(args, image_bank=True) -> dict:
+    """--grounding: LingUNet's grounding, and with --image-bank pixel comparison (not after --perception)."""
     metrics = eval_grounding(args.lingunet_ckpt, 300 if args.n is None else args.n, args.seed,
                              args.rooms or "unseen", size=None if args.size == 300 else args.size)
     print_grounding_report(metrics)
-    if args.image_bank is not None:
+    if image_bank and args.image_bank is not None:
         if not args.image_bank.is_dir():
             fail(f"eval.py --image-bank: {args.image_bank} is not a folder")
         metrics.update(eval_pixel_comparison(args.image_bank, 100 if args.n is None else args.n, args.seed,
@@ -1347,26 +943,9 @@ def agent_main(p, args) -> dict:
         if r not in ROWS:
             p.error(f"--rows: unknown row '{r}' (choose from: {', '.join(ROWS)})")
     if args.episodes is not None:
-        episodes, skipped = alfred.load_episodes(args.episodes)
-        for line in skipped:
-            print(line, file=sys.stderr)
-        if args.rooms and args.rooms != "all":
-            keep = set(config.rooms(args.rooms))
-            episodes = [e for e in episodes if e.scene["scene_num"] in keep]
-        data = str(args.episodes) + (f" (rooms {args.rooms})" if args.rooms else "")
-        about = {"split": args.rooms or "all", "episodes_file": str(args.episodes), "seed": args.seed or 0,
-                 "data_description": f"ALFRED trajectories of {args.episodes.name}, human instructions, "
-                                     f"built-in house, rooms {args.rooms or 'all'}"}
+        episodes, data, about = alfred_benchmark(args.episodes, args.rooms, args.seed)
     else:
-        split, seed = args.split or "test", args.seed
-        seed = config.AGENT_SPLITS[split][1] if seed is None else seed
-        n = args.n or 56
-        if n % 7:
-            raise UsageError(f"--n {n}: a multiple of 7 (one episode per task type), e.g. 7 or 14")
-        episodes = default_episodes(n // 7, split, seed)
-        data = f"generated benchmark (split {split}, seed {seed}, first annotation of each trajectory)"
-        about = {"split": split, "seed": seed,
-                 "data_description": f"generated instructions, built-in house, split {split}, seed {seed}"}
+        episodes, data, about = generated_benchmark(args.n or 56, args.split or "test", args.seed)
     about.update(sample=args.sample, paper_description=PAPER_DESCRIPTION)
     spec = {"parse": args.parse, "lang_ckpt": args.lang_ckpt, "graph": False if args.no_graph else args.graph,
             "max_steps": args.max_steps, "checkpoints": args.checkpoints}

@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from house import episode as ep
+from house import episode as ep, grounding_data
+from house.samples import class_labels, perception_frames
 
 MAP_COLORS = {0: (120, 120, 120), 1: (90, 200, 90), 2: (230, 60, 60), 3: (60, 60, 200)}
 MAP_MARKERS = "?-*I"
@@ -131,6 +132,33 @@ def grounding_row(rgb, words, p, instances, candidates, chosen, target):
     band = Image.new("RGB", (3 * rgb.shape[1], 22), (255, 255, 255))
     ImageDraw.Draw(band).text((4, 5), caption, fill=(0, 0, 0))
     return np.concatenate([np.asarray(band), np.concatenate([rgb, heat_rgb, pick], 1)], 0)
+
+
+def draw_segmentation_figure(segment, classes, out: Path, seed: int = 0, n: int = 4) -> None:
+    """n frames of the unseen rooms, one segmentation_row each, written to `out` (PNG); `segment(rgb,
+    depth) -> (classes, instances, types)` is the model drawn."""
+    rows = []
+    for frame in perception_frames("unseen", n, seed + 1):
+        pred, instances, _ = segment(frame.rgb, frame.depth)
+        rows.append(segmentation_row(frame.rgb, pred, class_labels(frame, classes), instances, len(classes)))
+    save_rows(rows, out)
+
+
+def draw_grounding_figure(heat_map, choose, out: Path, seed: int = 0, n: int = 4) -> None:
+    """n unseen-room expressions with 2+ same-type candidates, one per room, one grounding_row each,
+    written to `out` (PNG): `heat_map(example, words)` is the model's probability map (H, W), `choose(example,
+    words)` the instance it picks."""
+    rows, seen = [], set()
+    for ex in grounding_data.examples("unseen", 10 ** 9, seed + 1):
+        if len(ex.candidates) < 2 or ex.room in seen:
+            continue
+        seen.add(ex.room)
+        words = list(zip(ex.words, ex.slots))
+        p, chosen = heat_map(ex, words), choose(ex, words)
+        rows.append(grounding_row(ex.rgb, words, p, ex.instances, ex.candidates, chosen, ex.target))
+        if len(rows) == n:
+            break
+    save_rows(rows, out)
 
 
 def save_rows(rows, out: Path) -> None:

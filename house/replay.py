@@ -1,11 +1,14 @@
 """eval.py --expert: ALFRED's expert demonstrations (plan.low_actions) replayed in the built-in house
 through the episode wrapper the agent uses. Every record read is counted, finished episodes survive
-Ctrl-C / SIGTERM ("partial": true) and --resume continues from them."""
+Ctrl-C / SIGTERM ("partial": true) and --resume continues from them. Also where, in the frame, the
+object an expert action acts on is drawn (for the sub-goal evaluation's replayed prefix)."""
 import collections
 import signal
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from house import alfred, episode
 from house.cli import UsageError
@@ -121,3 +124,15 @@ def expert_exit_code(m: dict) -> int:
         return 1
     return 0
 
+
+def mask_centre(event, object_id):
+    """(row, column) of the pixel of the object's drawn mask nearest the mask's centre, or None when the
+    object is not in the frame."""
+    colour = next((c for c, name in event.color_to_object_id.items() if name == object_id), None)
+    if colour is None:
+        return None
+    rows, cols = np.nonzero((event.instance_segmentation_frame == np.asarray(colour)).all(-1))
+    if not len(rows):
+        return None
+    k = int(np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2))
+    return rows[k], cols[k]

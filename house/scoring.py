@@ -1,15 +1,18 @@
 """The evaluation's figures, computed from arrays and records against the house's ground truth:
 confidence intervals and failure causes of the agent's episodes, instance recall and per-class IoU of a
 segmentation, the mapping table's recall / precision / IoU, the colour-lookup baseline, and the
-language module's per-sentence scores. The models are run by eval.py; nothing here imports them."""
+language module's per-sentence scores. The models are run by eval.py and come in as functions
+(`segment`, `choose`, `disambiguate`, ...): nothing here imports them."""
 import collections
 import time
+from pathlib import Path
 
 import numpy as np
 
-from house import episode as ep
+from house import alfred, episode as ep, grounding_data
 from house.maps import NAVIGABLE, TARGET
-from house.samples import PerceptionFrame, perception_frames
+from house.samples import (JitterConfig, PerceptionFrame, appearance_jitter, class_labels, perception_frames,
+                           segmentation_classes)
 
 
 def wilson(successes, n, z=1.96):
@@ -50,6 +53,35 @@ def summarize_rows(records, rows):
     return out
 
 
+def agent_results(records, rows, data, seconds, subgoal_records, subgoal_kinds) -> dict:
+    """The agent job's JSON: the first row's figures at the top level, every row's under "ablations", the
+    sub-goal success rate of each kind in `subgoal_kinds` (planner.SUBGOALS, Table 2's order) that has
+    records, and the records themselves (from which --merge recomputes every figure)."""
+    summaries = summarize_rows(records, rows)
+    first = next((r for r in rows if r in summaries), None)
+    result = {"data": data, "rows": list(rows), "seconds": round(seconds, 1)}
+    if first is not None:
+        result.update({k: summaries[first][k] for k in ("success_rate", "goal_condition_rate", "plw_success_rate",
+                                                         "plw_goal_condition_rate", "episodes", "per_type",
+                                                         "failures", "success_ci", "goal_condition_ci")})
+    result["ablations"] = summaries
+    result["subgoals"] = subgoal_rates(subgoal_records, subgoal_kinds)
+    result["records"] = list(records)
+    result["subgoal_records"] = list(subgoal_records)
+    return result
+
+
+def subgoal_rates(records, kinds):
+    """Sub-goal kind -> share of its records that succeeded, in the order of `kinds` (kinds with no record
+    left out)."""
+    rates = {}
+    for kind in kinds:
+        mine = [r for r in records if r["subgoal"] == kind]
+        if mine:
+            rates[kind] = sum(r["success"] for r in mine) / len(mine)
+    return rates
+
+
 # Segmentation -------------------------------------------------------------------------
 
 def instance_recall(frame: PerceptionFrame, instances, instance_types,
@@ -84,6 +116,37 @@ def class_ious(confusion, classes, small):
     iou = {classes[j]: float(inter[j] / (gt[j] + pred[j] - inter[j])) for j in present}
     small_iou = [v for name, v in iou.items() if name in small]
     return iou, float(np.mean(list(iou.values()))), float(np.mean(small_iou)) if small_iou else 0.0
+
+
+def segmentation_scores(segment, classes, split, n, seed, jitter: JitterConfig, look, record) -> dict:
+    """The segmentation figures on n frames of rooms(split), plain and with appearance jitter:
+    `segment(rgb, depth) -> (classes (H, W), instances (H, W), {instance: type})` is the model under
+    test; `record` (the checkpoint, ...) is written beside the figures."""
+    small = set(segmentation_classes()[1])
+    k = len(classes)
+    conf = {"plain": np.zeros(k * k, np.int64), "jitter": np.zeros(k * k, np.int64)}
+    recall = {"plain": [0, 0], "jitter": [0, 0]}
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    for i, frame in enumerate(perception_frames(split, n, seed, look=look)):
+        labels = class_labels(frame, classes)
+        for mode in ("plain", "jitter"):
+            rgb = frame.rgb if mode == "plain" else appearance_jitter(frame.rgb, frame.entity, rng, jitter)
+            pred, instances, types = segment(rgb, frame.depth)
+            conf[mode] += np.bincount(labels.ravel() * k + pred.ravel(), minlength=k * k)
+            m, t = instance_recall(frame, instances, types)
+            recall[mode][0] += m
+            recall[mode][1] += t
+        if (i + 1) % 20 == 0 or i + 1 == n:
+            print(f"  {i + 1}/{n} frames ({time.perf_counter() - t0:.0f} s)", flush=True)
+    iou, miou, miou_small = class_ious(conf["plain"], classes, small)
+    _, j_miou, j_small = class_ious(conf["jitter"], classes, small)
+    return {"miou": miou, "miou_small": miou_small,
+            "instance_recall": recall["plain"][0] / max(recall["plain"][1], 1),
+            "per_class_iou": dict(sorted(iou.items())), "frames": n,
+            "jitter": {"miou": j_miou, "miou_small": j_small,
+                       "instance_recall": recall["jitter"][0] / max(recall["jitter"][1], 1)},
+            "instances": recall["plain"][1], "split": split, "seed": seed, **record}
 
 
 def eval_colour_lookup(split: str = "unseen", n: int = 240, seed: int = 0, look: str = "plain",
@@ -124,6 +187,117 @@ def eval_colour_lookup(split: str = "unseen", n: int = 240, seed: int = 0, look:
                               "seconds": round(time.perf_counter() - t0, 1)}}
 
 
+# Grounding and disambiguation ---------------------------------------------------------
+
+def grounding_scores(encode, choose, n, seed, split, size, record) -> dict:
+    """Share of n expressions of house/grounding_data.py with 2+ same-type candidates in view whose
+    chosen instance is the one meant, the chance level (mean of 1 / candidates) and the share per
+    relation used. `encode(rgb)` runs once per frame, `choose(example, encoded) -> instance` per
+    expression; `record` (the checkpoint) is written beside the figures."""
+    right, chance, frames, last, encoded = 0, 0.0, 0, None, None
+    per_relation = {}
+    t0 = time.perf_counter()
+    done = 0
+    for ex in grounding_data.examples(split, 10 ** 9, seed, size=size):
+        if len(ex.candidates) < 2:
+            continue
+        if ex.rgb is not last:
+            last, frames = ex.rgb, frames + 1
+            encoded = encode(ex.rgb)
+        ok = choose(ex, encoded) == ex.target
+        right += ok
+        chance += 1 / len(ex.candidates)
+        for rel in {r for r, _ in ex.relations}:
+            r = per_relation.setdefault(rel, [0, 0])
+            r[0] += ok
+            r[1] += 1
+        done += 1
+        if done % 50 == 0:
+            print(f"  grounding: {done}/{n} expressions ({time.perf_counter() - t0:.0f} s)", flush=True)
+        if done >= n:
+            break
+    return {"accuracy": right / max(1, done), "chance": chance / max(1, done), "frames": frames,
+            "expressions": done, "split": split, "seed": seed, **record,
+            "per_relation": {k: v[0] / v[1] for k, v in sorted(per_relation.items())},
+            "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def pixel_comparison_scores(choose, n, seed, split, size, max_types, bank) -> dict:
+    """Pixel comparison on frames of rooms(split): per frame, one instance of each of up to max_types
+    visible types (100+ pixels, not Floor / Wall / ...) are the candidates, the target's first;
+    `choose(example, candidates)` answers with an instance, or None when the word of the target's type has
+    no folder in the image bank."""
+    right = done = missing = 0
+    chance, last = 0.0, None
+    for ex in grounding_data.examples(split, 10 ** 9, seed, size=size):
+        if ex.rgb is last:
+            continue
+        last = ex.rgb
+        one = {}
+        for i in [ex.target] + sorted(ex.instance_types):
+            t = ex.instance_types[i]
+            if t not in grounding_data.STUFF and t not in one and (ex.instances == i).sum() >= 100:
+                one[t] = i
+        cands = list(one.values())[:max_types]
+        if len(cands) < 2:
+            continue
+        chosen = choose(ex, cands)
+        if chosen is None:
+            missing += 1
+            continue
+        right += chosen == ex.target
+        chance += 1 / len(cands)
+        done += 1
+        if done >= n:
+            break
+    return {"accuracy": right / max(1, done), "chance": chance / max(1, done),
+            "frames": done, "words_not_in_bank": missing, "bank": str(bank), "split": split}
+
+
+def read_disambiguation_rows(path: Path) -> list[tuple[int, str, str, list[str]]]:
+    """(line number, word, true type, candidates) per well-formed row of a TSV of word<TAB>true
+    type<TAB>candidate types (comma-separated); each bad row is reported on one line naming the file and
+    the line, and left out. Blank lines and lines starting with '#' are skipped."""
+    rows = []
+    for i, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        fields = line.split("\t")
+        if len(fields) != 3:
+            print(f"{path}:{i}: skipped, expected 3 tab-separated fields (word, true type, candidate "
+                  f"types), found {len(fields)}")
+            continue
+        word, true_type, candidates = (f.strip() for f in fields)
+        candidates = [c.strip() for c in candidates.split(",") if c.strip()]
+        if not any(ch.isalnum() for ch in word):
+            print(f"{path}:{i}: skipped, the word {word!r} has no letter or digit")
+        elif true_type not in candidates:
+            print(f"{path}:{i}: skipped, the true type {true_type!r} is not among the candidates {candidates}")
+        else:
+            rows.append((i, word, true_type, candidates))
+    return rows
+
+
+def disambiguation_scores(path: Path, disambiguate, threshold) -> dict:
+    """Each row of the TSV at `path` answered by `disambiguate(word, candidates, threshold=...)`: the
+    share whose most similar candidate is the true type (threshold -1: always an answer); with the
+    default `threshold`, the share answered right and, with the true type taken out, the share answered
+    "not in view" (None)."""
+    rows = read_disambiguation_rows(path)
+    t0 = time.perf_counter()
+    best = [disambiguate(word, candidates, threshold=-1.0) for _, word, _, candidates in rows]
+    seconds = time.perf_counter() - t0
+    kept = [disambiguate(word, candidates) for _, word, _, candidates in rows]
+    absent = [disambiguate(word, [c for c in candidates if c != true]) for _, word, true, candidates in rows]
+    wrong = [{"line": i, "word": w, "true": t, "answer": a} for (i, w, t, _), a in zip(rows, best) if a != t]
+    n = max(1, len(rows))
+    return {"accuracy": (len(rows) - len(wrong)) / n, "rows": len(rows), "file": str(path),
+            "threshold": threshold,
+            "accuracy_with_threshold": sum(a == r[2] for a, r in zip(kept, rows)) / n,
+            "not_in_view_when_absent": sum(a is None for a in absent) / n,
+            "wrong": wrong, "ms_per_row": round(1000 * seconds / n, 1)}
+
+
 # Mapping ------------------------------------------------------------------------------
 
 def map_scores(pred, truth, groups, observed):
@@ -156,6 +330,18 @@ def map_scores(pred, truth, groups, observed):
                          "share_of_cells": float(observed.mean())}}
 
 
+def mapping_table(samples, projected, refined, observed, record) -> dict:
+    """The mapping table of the projection alone and the GCN (map_scores of each against the samples'
+    true maps), how many targets of each size group, and the share of navigable cells with no evidence;
+    `record` (rooms, seed, checkpoint) is written beside the figures."""
+    truth = np.stack([s["truth"] for s in samples])
+    groups = [s["group"] for s in samples]
+    return {"projection": map_scores(projected, truth, groups, observed),
+            "gcn": map_scores(refined, truth, groups, observed), "samples": len(samples), **record,
+            "targets": {g: groups.count(g) for g in ("big", "medium", "small")},
+            "unobserved_navigable": float(((truth == NAVIGABLE) & ~observed).sum() / max((truth == NAVIGABLE).sum(), 1))}
+
+
 # Language -----------------------------------------------------------------------------
 
 def score_behaviour(behaviour, gold: tuple[str, list[str]], navigation_only) -> dict:
@@ -170,6 +356,40 @@ def score_behaviour(behaviour, gold: tuple[str, list[str]], navigation_only) -> 
     top2_ok = len(objs) >= len(args) and all(a in top2[j] for j, a in enumerate(args))
     return {"type": pred == kind, "arg": arg_ok, "top2": top2_ok, "pred": pred,
             "pred_args": first[:len(args)], "gold": kind, "gold_args": args}
+
+
+def annotation_scores(trajs: list[dict], sentence_behaviours, navigation_only, manipulations):
+    """Every annotation of every trajectory scored sentence by sentence against ALFRED's plan.high_pddl
+    (sentence i against the sub-goal whose high_idx is i, NoOp left out): `sentence_behaviours(annotation)`
+    gives the behaviour that stands for each step sentence. Returns (rows, annotations, annotations
+    entirely right, counts of annotations whose sentences and sub-goals differ in number)."""
+    rows, annotations, episodes_right = [], 0, 0
+    counts = collections.Counter()
+    for traj in trajs:
+        gold = alfred.gold_subgoals(traj)
+        for ann in traj["turk_annotations"]["anns"]:
+            annotations += 1
+            descs = ann["high_descs"]
+            per_sentence = sentence_behaviours(ann)
+            if len(descs) > len(gold):
+                counts["annotations_with_more_sentences_than_subgoals"] += 1
+            elif len(descs) < len(gold):
+                counts["annotations_with_fewer_sentences_than_subgoals"] += 1
+            right = True
+            for i, g in enumerate(gold):
+                if i >= len(descs):
+                    r = {"type": False, "arg": False, "top2": False, "pred": "NoOp", "pred_args": [], "gold": g[0],
+                         "gold_args": g[1], "reason": "no sentence for this sub-goal"}
+                else:
+                    b = per_sentence[i]
+                    r = score_behaviour(b, g, navigation_only)
+                    if b.subgoal == "NoOp":
+                        r["reason"] = b.note or "nothing doable"
+                    r["sentence"] = descs[i]
+                rows.append(r)
+                right = right and r["type"] and (r["arg"] or r["gold"] not in manipulations)
+            episodes_right += right
+    return rows, annotations, episodes_right, counts
 
 
 def language_metrics(rows, annotations, episodes_right, counts, parse_seconds, seconds, manipulations) -> dict:
@@ -208,3 +428,19 @@ def language_metrics(rows, annotations, episodes_right, counts, parse_seconds, s
 def sentence_words(text: str) -> tuple:
     """A sentence as lower-case words, punctuation dropped: how two copies of one instruction compare."""
     return tuple("".join(c if c.isalnum() else " " for c in text.lower()).split())
+
+
+def slot_data_overlap(trajs: list[dict], slot_dir: Path, read_split) -> dict:
+    """How many step sentences of `trajs` appear word for word among the sentences the language module
+    trains and stops on (the slot data's train and dev splits in `slot_dir`, where `python train.py lang
+    --slot-data` usually reads them, read by `read_split(dir, split)`: models.read_slot_split): sentences
+    it may have learnt by heart. Empty when the slot data is not there."""
+    if not (Path(slot_dir) / "train" / "seq.in").exists():
+        return {}
+    trained = {sentence_words(" ".join(ex.words)) for split in ("train", "dev")
+               if (Path(slot_dir) / split / "seq.in").exists() for ex in read_split(Path(slot_dir), split)}
+    sentences = [sentence_words(d) for t in trajs for a in t.get("turk_annotations", {}).get("anns", [])
+                 for d in a.get("high_descs", [])]
+    shared = [w for w in sentences if w in trained]
+    return {"slot_data": str(slot_dir), "sentences": len(sentences), "in_slot_data": len(shared),
+            "distinct_in_slot_data_8_words": len({w for w in shared if len(w) >= 8})}

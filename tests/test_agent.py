@@ -12,6 +12,7 @@ import pytest
 import eval as E
 import movilan
 from house import alfred, episode as ep, sim, tasks
+from house.benchmark import OracleBehaviour
 
 ROOT = Path(__file__).resolve().parents[1]
 ALLOWED = {"rgb", "depth", "lastActionSuccess", "errorMessage", "instances", "instance_types"}
@@ -100,7 +101,7 @@ def test_each_task_type_succeeds_with_the_ground_truth_stand_ins(seven, index):
 
 def test_an_empty_instruction_is_a_logged_failure_not_a_crash(episode):
     agent = movilan.MoViLan()
-    memory = agent.start(behaviours=[E.OracleBehaviour("NoOp", "", (), note="the sentence says nothing doable")])
+    memory = agent.start(behaviours=[OracleBehaviour("NoOp", "", (), note="the sentence says nothing doable")])
     env = ep.EpisodeEnv(episode)
     action, memory = agent.act(ep.agent_view(env.event, True), memory)
     assert action == "Stop" and memory.failed_behaviours
