@@ -6,7 +6,8 @@
 DATA is the data directory: --data-root DIR, else $MOVILAN_DATA, else DATA_ROOT (house/config.py).
 
 Every run writes a self-describing checkpoint {"model", "config", "step", "metrics", ...}
-atomically (temporary file + os.replace).
+atomically (temporary file + os.replace). What each module trains on is assembled in house/
+(training_data.py, samples.py, grounding_data.py); here are the configs, the training loops, the CLI.
 """
 import argparse
 import collections
@@ -236,8 +237,7 @@ def lang_main(args, parser) -> int:
         parser.error(f"--lora-targets {','.join(bad)}: not among {','.join(BERT_LINEARS)}" if bad
                      else f"--lora-rank {args.lora_rank}: must be at least 1")
     model_cfg = JointBertConfig(dropout=args.dropout, max_len=args.max_len, finetune=args.finetune,
-                                lora_rank=args.lora_rank, lora_alpha=args.lora_alpha,
-                                lora_targets=targets)
+                                lora_rank=args.lora_rank, lora_alpha=args.lora_alpha, lora_targets=targets)
     train_lang(args.slot_data, dev_dirs, args.out, model_cfg,
                LangTrainConfig(lr=args.lr, batch_size=args.batch_size, epochs=args.epochs,
                                patience=args.patience, max_steps=args.max_steps, seed=args.seed),
@@ -389,6 +389,7 @@ def gcn_main(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------------
 # train.py seg: the segmentation U-Net's decoder on frames rendered in rooms('training')
 # ---------------------------------------------------------------------------------------
 

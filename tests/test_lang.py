@@ -240,7 +240,7 @@ def test_reader_copes_with_quirks(tmp_path, capsys):
 
 
 def test_misspelt_labels_are_repaired_or_left_out(capsys):
-    from train import label_ids, repair_labels
+    from house.training_data import label_ids, repair_labels
     labels = list(models.MOVILAN_SLOTS)
     assert repair_labels({"refinemet_rel", "trget_obj", "action", "zzz"}, labels) == {
         "refinemet_rel": "refinement_rel", "trget_obj": "target_obj"}   # 'action': too far from both action_*
