@@ -79,6 +79,15 @@ def test_tokenizer_matches_golden_ids(minilm_tokenizer, text, ids):
     assert minilm_tokenizer.encode(text) == ids
 
 
+def test_tokenizer_imports_torch_and_the_standard_library_only():
+    """tokenizer.py can be read and used without the BERT code: no project module, no package but torch."""
+    import ast
+    tree = ast.parse((ROOT / "tokenizer.py").read_text())
+    names = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    names |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    assert names - set(sys.stdlib_module_names) == {"torch"}
+
+
 def test_basic_tokenizer_rules():
     assert basic_tokenize("Café, s'il!") == ["cafe", ",", "s", "'", "il", "!"]
     assert basic_tokenize("去 x去y") == ["去", "x", "去", "y"]
