@@ -27,6 +27,8 @@
         per-label F1 and sentence exact match.
 
 DATA is the data directory: --data-root DIR, else $MOVILAN_DATA, else DATA_ROOT (house/config.py).
+The models and the agent run here; house/scoring.py, house/pictures.py and house/reports.py score, draw and
+print what they give, house/replay.py replays the expert and house/benchmark.py makes the episodes.
 """
 import argparse
 import json
