@@ -1,7 +1,7 @@
 """The evaluation's figures, computed from arrays and records against the house's ground truth:
 confidence intervals and failure causes of the agent's episodes, instance recall and per-class IoU of a
-segmentation, the mapping table's recall / precision / IoU, the colour-lookup baseline, and the
-language module's per-sentence scores. The models are run by eval.py and come in as functions
+segmentation, the colour-lookup baseline, grounding, pixel and label comparison, the mapping table's
+recall / precision / IoU, and the language module's per-sentence scores. The models are run by eval.py and come in as functions
 (`segment`, `choose`, `disambiguate`, ...): nothing here imports them."""
 import collections
 import time
