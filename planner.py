@@ -128,14 +128,15 @@ def horizon_actions(current, target):
 #       ...   # one list of Behaviour per sentence, in order
 #
 # Compositions (heat = open the microwave, put, close, toggle on, toggle off, open, pick up, close;
-# cool with the fridge; clean in the sink with the faucet; put into a closed receptacle opens it
-# first) are expanded by `expand(behaviour, graph)` into steps; the agent may call it or do its own.
+# cool with the fridge; clean in the sink with the faucet) are one table, COMPOSITIONS: `compose(b)`
+# gives the operations the agent's skills run (skills.py).
 # =============================================================================================
 import importlib.util
 import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 SUBGOALS = ("GotoLocation", "PickupObject", "PutObject", "ToggleObject", "HeatObject", "CoolObject",
             "CleanObject", "SliceObject")
@@ -654,10 +655,6 @@ def _candidates(span, role, graph, cfg, room=None):
     return dict(name_candidates(span[3], role, graph, cfg.top, room, cfg)) if span else {}
 
 
-def _pronoun(words, a, b):
-    return any(w in PRONOUNS for w in words[a:b])
-
-
 PART_OF_PLACE = {"shelf", "rack", "top", "edge", "side", "corner", "middle", "center", "centre", "surface", "seat",
                  "cushion", "part", "area", "end", "spot", "front", "back", "bottom", "level", "compartment"}
 
@@ -974,7 +971,7 @@ def parse_sentences(model, tokenizer, sentences, raw=False):
 def behaviours_for_annotation(model, tokenizer, task_desc, high_descs, graph=None, cfg=PlannerConfig()):
     """The agent's entry point: one list of Behaviour per sentence of high_descs, in order, with the
     context carried across sentences ("it", the held object, the last receptacle, the goal's names).
-    Compositions are not expanded here: call expand(behaviour, graph) for the steps."""
+    Compositions are not expanded here: compose(behaviour) gives the operations."""
     parses = parse_sentences(model, tokenizer, [task_desc] + list(high_descs))
     return annotation_behaviours(parses[0] if parses[0].words else None, parses[1:], graph, cfg, list(high_descs))
 
@@ -984,67 +981,79 @@ def load_graph(path):
     return json.loads(Path(path).read_text())
 
 
-# --- compositions: a behaviour as the steps the agent takes (ALFRED's sub-goals) -------------
+# --- compositions: a behaviour as the operations the agent runs (ALFRED's sub-goals) --------
 OPENABLE = frozenset({"Fridge", "Microwave", "Cabinet", "Drawer", "Safe", "Box", "Laptop"})
 """Receptacles opened before something is put in or taken out (ALFRED's 'put into a closed receptacle'):
-the planner's list when it has no graph, and the agent's before it puts something down."""
+a put into one of these that stands closed opens it first (skills.put)."""
+LAMPS = frozenset({"FloorLamp", "DeskLamp"})
 
 
-def is_openable(type_name, graph=None):
-    """Whether a receptacle is opened before something is put in or taken out (the graph's counts of
-    what ALFRED's expert opens, else a short hand list)."""
-    opened = (graph or {}).get("opened")
-    return bool(opened.get(type_name)) if opened else type_name in OPENABLE
+class Op(NamedTuple):
+    """One operation of a behaviour: the skill that runs it (skills.py) and what it works on."""
+    kind: str
+    """The skill: "look" (the sentence's own navigation actions), "goto", "pickup", "put", "open",
+    "close", "toggle" or "slice"."""
+    action: str = ""
+    """THOR's interaction action the skill ends in ("PickupObject", "ToggleObjectOff", ...; "" for
+    look and goto)."""
+    types: tuple = ()
+    """The ranked house types it acts on (or walks up to)."""
+    why: str = ""
+    """Why the operation is narrowed to one place, when it is: "search" (a container opened to look
+    inside), "pieces" (where the agent cut), "stowed" (what it put into a microwave, fridge or basin),
+    "by the basin" (that basin's faucet), "last opened", "closed" (found closed by a put),
+    "after put" (close what the put went into; resolved when the put succeeds)."""
+    place: tuple = ()
+    """(x, z[, radius[, y]]) metres in the start frame: only an instance there counts."""
+    moves: tuple = ()
+    """look: the navigation actions, in order."""
 
 
-def expand(behaviour, graph=None):
-    """The steps of a behaviour: [(action, types)] with THOR's interaction actions and the ranked types
-    each acts on (the agent grounds each, navigates with A*, and gives a mask):
-      HeatObject   -> Open Microwave, Put obj, Close, ToggleOn, ToggleOff, Open, Pickup obj, Close
-      CoolObject   -> Open Fridge, Put obj, Close, Open, Pickup obj, Close
-      CleanObject  -> Put obj SinkBasin, ToggleOn Faucet, ToggleOff Faucet, Pickup obj
-      SliceObject  -> SliceObject obj (with the knife held)
-      PutObject    -> (Open receptacle), Put obj, (Close) when the receptacle is openable
-      PickupObject -> Pickup obj (the agent opens a closed receptacle it lies in)
-      ToggleObject -> ToggleObjectOn / ToggleObjectOff
-    Navigation behaviours expand to their low-level actions; GotoLocation to ("Goto", places)."""
-    b = behaviour
-    obj = b.objects[0] if b.objects else ()
-    if b.subgoal in ("Navigate", "Look"):
-        return [(a, ()) for a in b.actions]
-    if b.subgoal == "GotoLocation":
-        return [("Goto", obj)]
-    if b.subgoal == "PickupObject":
-        return [("PickupObject", obj)]
-    if b.subgoal == "PutObject":
-        recep = b.objects[1] if len(b.objects) > 1 else ()
-        opens = bool(recep) and is_openable(recep[0], graph)
-        return ([("OpenObject", recep)] if opens else []) + [("PutObject", recep)] + (
-            [("CloseObject", recep)] if opens else [])
-    if b.subgoal == "HeatObject":
-        m = ("Microwave",)
-        return [("OpenObject", m), ("PutObject", m), ("CloseObject", m), ("ToggleObjectOn", m),
-                ("ToggleObjectOff", m), ("OpenObject", m), ("PickupObject", obj), ("CloseObject", m)]
-    if b.subgoal == "CoolObject":
-        f = ("Fridge",)
-        return [("OpenObject", f), ("PutObject", f), ("CloseObject", f), ("OpenObject", f),
-                ("PickupObject", obj), ("CloseObject", f)]
-    if b.subgoal == "CleanObject":
-        return [("PutObject", ("SinkBasin",)), ("ToggleObjectOn", ("Faucet",)), ("ToggleObjectOff", ("Faucet",)),
-                ("PickupObject", obj)]
-    if b.subgoal == "SliceObject":
-        return [("SliceObject", obj)]
+AFTER_PUT = Op("close", "CloseObject", why="after put")
+"""Close what a put went into when it stands open (the microwave before it is switched on, the fridge
+that cools, a drawer); dropped at once when the receptacle has no door (skills.resolve_after_put)."""
+OBJECT, RECEPTACLE = "object", "receptacle"   # a behaviour's first / second argument
+
+COMPOSITIONS = {
+    # sub-goal: the operations (skill, THOR action, what it acts on), in order
+    "GotoLocation": (("goto", "", OBJECT),),
+    "PickupObject": (("pickup", "PickupObject", OBJECT),),
+    "PutObject": (("put", "PutObject", RECEPTACLE), AFTER_PUT),
+    "HeatObject": (("open", "OpenObject", ("Microwave",)), ("put", "PutObject", ("Microwave",)), AFTER_PUT,
+                   ("toggle", "ToggleObjectOn", ("Microwave",)), ("toggle", "ToggleObjectOff", ("Microwave",)),
+                   ("open", "OpenObject", ("Microwave",)), ("pickup", "PickupObject", OBJECT),
+                   ("close", "CloseObject", ("Microwave",))),
+    "CoolObject": (("open", "OpenObject", ("Fridge",)), ("put", "PutObject", ("Fridge",)), AFTER_PUT,
+                   ("open", "OpenObject", ("Fridge",)), ("pickup", "PickupObject", OBJECT),
+                   ("close", "CloseObject", ("Fridge",))),
+    "CleanObject": (("put", "PutObject", ("SinkBasin",)), AFTER_PUT, ("toggle", "ToggleObjectOn", ("Faucet",)),
+                    ("toggle", "ToggleObjectOff", ("Faucet",)), ("pickup", "PickupObject", OBJECT)),
+    "SliceObject": (("slice", "SliceObject", OBJECT),),
+    "OpenObject": (("open", "OpenObject", OBJECT),),
+    "CloseObject": (("close", "CloseObject", OBJECT),),
+}
+"""The composition table of the rule tree's manipulation behaviours, as ALFRED's expert writes them.
+What the skills add at run time, from what the agent sees: a put into a closed receptacle opens it
+first; a slice without a knife in hand picks one up first; a pickup with something else in hand puts
+that down first; a pickup leaves what the agent placed itself (pick two) and takes its pieces where it
+cut; a put goes into the movable receptacle it set down itself (skills.py)."""
+
+
+def compose(b):
+    """The operations of one behaviour: COMPOSITIONS with the behaviour's arguments filled in; a toggle
+    by its "on" / "off"; a pickup of a lamp is a toggle ("click the light on" read as a pickup: lamps are
+    switched, not carried); Look and Navigate walk their own actions (Navigate only when no later
+    behaviour names a target: MoViLan's plan rules)."""
+    obj = tuple(b.objects[0]) if b.objects else ()
+    arguments = {OBJECT: obj, RECEPTACLE: tuple(b.objects[1]) if len(b.objects) > 1 else ()}
+    if b.subgoal in ("Look", "Navigate"):
+        return [Op("look", moves=tuple(b.actions))]
     if b.subgoal == "ToggleObject":
-        return [("ToggleObjectOff" if b.toggle == "off" else "ToggleObjectOn", obj)]
-    if b.subgoal in ("OpenObject", "CloseObject"):
-        return [(b.subgoal, obj)]
-    return []
-
-
-def likely_places(graph, obj_type, k=4):
-    """Where to search for an object not in view: the receptacles it most often lies on in the graph."""
-    places = lies_on(graph, obj_type)
-    return [t for t, _ in sorted(places.items(), key=lambda kv: -kv[1])[:k]]
+        return [Op("toggle", "ToggleObjectOff" if b.toggle == "off" else "ToggleObjectOn", obj)]
+    if b.subgoal == "PickupObject" and obj and set(obj) <= LAMPS:
+        return [Op("toggle", "ToggleObjectOn", obj)]
+    steps = COMPOSITIONS.get(b.subgoal, ())
+    return [s if isinstance(s, Op) else Op(s[0], s[1], arguments.get(s[2], s[2])) for s in steps]
 
 
 # --- python planner.py "sentence" ------------------------------------------------------------

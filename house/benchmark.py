@@ -4,7 +4,7 @@ instruction), and the behaviours a perfect parse would give (--parse expert, fro
 import random
 import sys
 from pathlib import Path
-from typing import NamedTuple
+from dataclasses import dataclass, field
 
 from house import alfred, config, scene as sc, sim, tasks
 from house.cli import UsageError
@@ -40,15 +40,17 @@ def generated_benchmark(n: int, split: str, seed: int | None):
     return episodes, data, about
 
 
-class OracleBehaviour(NamedTuple):
+@dataclass(frozen=True)
+class OracleBehaviour:
     """A behaviour written from the expert's high-level plan (--parse expert): what a perfect parse of
-    each sentence gives. Same fields as planner.Behaviour."""
+    each sentence gives. Same fields as planner.Behaviour (a dataclass too, so the agent changes either
+    with dataclasses.replace)."""
     subgoal: str
     branch: str
     objects: tuple
     actions: tuple = ()
     toggle: str = ""
-    words: dict = {}
+    words: dict = field(default_factory=dict)
     sentence: str = ""
     note: str = ""
     close: tuple = ()

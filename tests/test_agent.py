@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import eval as E
+import mapping
 import movilan
 from house import alfred, episode as ep, sim, tasks
 from house.benchmark import OracleBehaviour
@@ -42,13 +43,13 @@ def test_dead_reckoning_follows_the_house_over_a_random_walk():
     house = sim.House("FloorPlan201", 64, 64)
     event = house.step({"action": "Pass"})
     x0, z0 = house.position[0], house.position[2]
-    pose, cfg, rng, failures = movilan.Pose(0, 0, 0.0, 0.0), movilan.AgentConfig(), random.Random(3), 0
+    pose, cfg, rng, failures = mapping.Pose(0, 0, 0.0, 0.0), movilan.AgentConfig(), random.Random(3), 0
     for _ in range(60):
         name = rng.choice(["MoveAhead", "MoveAhead", "MoveAhead", "RotateLeft", "RotateRight", "LookUp", "LookDown"])
         event = house.step(ep.alfred_action({"action": name}))
         ok = event.metadata["lastActionSuccess"]
         failures += not ok
-        pose = movilan.dead_reckon(pose, (name,), ok, cfg)
+        pose = mapping.dead_reckon(pose, (name,), ok, cfg)
         assert (x0 + 0.25 * pose.x_cell, z0 + 0.25 * pose.z_cell) == pytest.approx((house.position[0], house.position[2]))
         assert pose.heading == house.rotation % 360 and pose.horizon == house.horizon
     assert failures > 0   # the walk hit walls, and a failed move changed nothing
@@ -149,72 +150,30 @@ def test_one_instruction_exits_0(tmp_path):
 
 
 def test_a_placed_object_is_marked_by_the_receptacle_it_went_into():
-    near_bin = movilan.ObjectEntry("Egg", 1.0, 1.0, 0.3, key=1)
-    far = movilan.ObjectEntry("Egg", 0.0, 0.0, 0.9, key=2)
+    near_bin = mapping.ObjectEntry("Egg", 1.0, 1.0, 0.3, key=1)
+    far = mapping.ObjectEntry("Egg", 0.0, 0.0, 0.9, key=2)
     stats = [("Egg", 50, 60, 3, 1.05, 1.0, 0.3), ("Egg", 80, 90, 4, 0.0, 0.0, 0.9)]   # the far one bigger
-    marked = movilan.mark_placed([near_bin, far], stats, "Egg", 1.0, 1.1, 0.4)
+    marked = mapping.mark_placed([near_bin, far], stats, "Egg", 1.0, 1.1, 0.4)
     assert [o.placed for o in marked] == [True, False]
-    hidden = movilan.mark_placed([far], [], "Egg", 1.0, 1.1, 0.4)   # not in view: an entry at the bin
+    hidden = mapping.mark_placed([far], [], "Egg", 1.0, 1.1, 0.4)   # not in view: an entry at the bin
     assert len(hidden) == 2 and hidden[-1].placed and (hidden[-1].x, hidden[-1].z) == (1.0, 1.1)
     # where the put changed the pixels: only the entry there, not the other egg beside it on the sofa
-    there, beside = movilan.ObjectEntry("Egg", 1.0, 1.0, 0.5, key=1), movilan.ObjectEntry("Egg", 1.6, 1.0, 0.5, key=2)
-    marked = movilan.mark_placed([beside, there], stats, "Egg", 1.05, 1.0, 0.5, changed=True)
+    there, beside = mapping.ObjectEntry("Egg", 1.0, 1.0, 0.5, key=1), mapping.ObjectEntry("Egg", 1.6, 1.0, 0.5, key=2)
+    marked = mapping.mark_placed([beside, there], stats, "Egg", 1.05, 1.0, 0.5, changed=True)
     assert [o.placed for o in marked] == [False, True]
-    fresh = movilan.mark_placed([beside], stats, "Egg", 1.05, 1.0, 0.5, changed=True)   # none there yet
+    fresh = mapping.mark_placed([beside], stats, "Egg", 1.05, 1.0, 0.5, changed=True)   # none there yet
     assert len(fresh) == 2 and not fresh[0].placed and fresh[1].placed and fresh[1].x == 1.05
 
 
-def test_a_thing_in_its_destination_is_fetched_when_a_heat_cool_or_clean_comes_first():
-    import planner
-    pick = planner.Behaviour("PickupObject", "manip_1", (("Pot",),))
-    put = planner.Behaviour("PutObject", "manip_1", (("Pot",), ("StoveBurner",)))
-    cool = planner.Behaviour("CoolObject", "manip_2", (("Pot",), ("Fridge",)))
-    agent = movilan.MoViLan()
-    memory = agent._next_behaviour(agent.start(behaviours=[pick, put]))
-    memory.objects = [movilan.ObjectEntry("StoveBurner", 1.0, 1.0, 0.9, key=1)]
-    assert agent._destination(memory, "PickupObject") == [(1.0, 1.0)]   # pick and place: not from where it goes
-    memory.behaviours = [pick, cool, put]
-    assert agent._destination(memory, "PickupObject") == []             # a cool first: the pot on the stove
-
-
-def test_a_pickup_refused_for_a_pickupable_type_keeps_the_type():
-    import planner
-    graph = {"lies_on": {"Pot": {"StoveBurner": 3}}}
-    agent = movilan.MoViLan(graph=graph)
-    memory = agent._next_behaviour(agent.start(behaviours=[planner.Behaviour("PickupObject", "manip_1",
-                                                                             (("Pot", "Pan"),))]))
-    memory.ops = [("act", "PickupObject", ("Pot", "Pan"))]
-    memory.op = 0
-    memory.last = ("PickupObject", "Pot", 2.4, 1.2, 1.25)
-    refusal = "the object must have the property CanPickup to be picked up."
-    after = agent._after_interaction(memory, False, refusal)
-    assert after.ops[after.op][2] == ("Pot", "Pan") and after.ruled_out[-1][0] == "Pot"   # the mask hit a microwave
-    memory.last = ("PickupObject", "Pan", 2.4, 1.2, 1.25)
-    memory.ops, memory.ruled_out = [("act", "PickupObject", ("Pan", "Pot"))], []
-    after = agent._after_interaction(memory, False, refusal)                      # no Pan picked up in the graph
-    assert after.ops[after.op][2] == ("Pot",)
-
-
 def test_obstacles_boxing_in_the_agent_are_passable_only_when_escaping():
-    cfg = movilan.MappingConfig()
-    amap = movilan.new_map(cfg)
+    cfg = mapping.MappingConfig()
+    amap = mapping.new_map(cfg)
     m = cfg.map_size
-    nav = np.full((m, m), movilan.OBSTACLE, np.int8)
-    pose = movilan.Pose(0, 0, 0.0, 30.0)
-    assert movilan.free_cells(nav, amap, pose) == set()
-    assert (1, 0) in movilan.free_cells(nav, amap, pose, escape=2)
-    assert (3, 0) not in movilan.free_cells(nav, amap, pose, escape=2)
-
-
-def test_a_pickup_looks_for_the_likely_types_first():
-    import planner
-    b = planner.Behaviour("PickupObject", "manip_1", (("TissueBox", "ToiletPaper"),), close=(1,))
-    agent = movilan.MoViLan()
-    memory = agent.start(behaviours=[b])
-    memory = agent._next_behaviour(memory)
-    assert agent._likely(memory, ("TissueBox", "ToiletPaper")) == ("TissueBox",)
-    memory.wide = True   # the search for a tissue box failed
-    assert agent._likely(memory, ("TissueBox", "ToiletPaper")) == ("TissueBox", "ToiletPaper")
+    nav = np.full((m, m), mapping.OBSTACLE, np.int8)
+    pose = mapping.Pose(0, 0, 0.0, 30.0)
+    assert mapping.free_cells(nav, amap, pose) == set()
+    assert (1, 0) in mapping.free_cells(nav, amap, pose, escape=2)
+    assert (3, 0) not in mapping.free_cells(nav, amap, pose, escape=2)
 
 
 def test_grounding_picks_one_of_several_same_type_instances_in_reach():
@@ -230,36 +189,18 @@ def test_grounding_picks_one_of_several_same_type_instances_in_reach():
     for w, s in zip(ex.words, ex.slots):
         words.setdefault(s, []).append(w)
     agent = movilan.MoViLan(grounding=model)
-    memory = agent._next_behaviour(agent.start(behaviours=[planner.Behaviour("PickupObject", "manip_2", ((kind,),),
+    memory = agent.next_behaviour(agent.start(behaviours=[planner.Behaviour("PickupObject", "manip_2", ((kind,),),
                                                                               words=words)]))
     view = {"rgb": ex.rgb, "instances": ex.instances, "instance_types": ex.instance_types}
     fits = [(100, c, 0.0, 0.0, 0.0) for c in ex.candidates]
-    chosen = agent._grounded(memory, view, kind, fits)
+    chosen = agent.grounded(memory, view, kind, fits)
     seg = model.segmenter
     classes = None if seg is None else movilan.instance_classes(ex.instances, ex.instance_types, seg.cfg.classes)
     alone = movilan.ground(model, ex.rgb, [(w, s) for s in movilan.models.GROUNDING_SLOTS for w in words.get(s, [])],
                            ex.instances, {c: kind for c in ex.candidates}, [kind], classes=classes)
     assert chosen is not None and chosen[1] == alone and "grounding" in memory.log[-1][2]
     memory.behaviours = [planner.Behaviour("PickupObject", "manip_1", ((kind,),), words={"target_obj": ["x"]})]
-    assert agent._grounded(memory, view, kind, fits) is None   # no relation words: size decides
-
-
-def test_the_pieces_are_taken_where_the_agent_cut_whatever_their_class():
-    import planner
-    agent = movilan.MoViLan()
-    memory = agent._next_behaviour(agent.start(behaviours=[planner.Behaviour("PickupObject", "manip_1",
-                                                                             (("Potato", "Egg"),))]))
-    memory.sliced, memory.slice_points = ("Potato",), (("Potato", 1.0, 2.0, 0.9),)
-    at = (1.0, 2.0, movilan.PIECE_RADIUS, 0.9)
-    memory.ops = [("act", "PickupObject", ("Potato", "Egg"), "pieces", at)]
-    stats = [("Knife", 300, 300, 1, 1.02, 2.0, 0.9),        # the knife that cut lies on the pieces
-             ("Shelf", 200, 220, 2, 1.05, 2.05, 0.92),      # a piece, called a shelf
-             ("Bowl", 200, 200, 3, 1.6, 2.0, 0.9),          # farther than PIECE_RADIUS
-             ("Potato", 900, 900, 4, 3.0, 2.0, 0.9)]        # a whole potato elsewhere
-    assert agent._in_reach(stats, ("PotatoSliced", "Potato", "Egg"), memory, "PickupObject", at) == \
-        ("PotatoSliced", 2, 1.05, 2.05, 0.92)
-    memory.ops = [("act", "PickupObject", ("Potato", "Egg"))]   # no place: the whole potato, by its class
-    assert agent._in_reach(stats, ("PotatoSliced", "Potato", "Egg"), memory, "PickupObject")[1] == 4
+    assert agent.grounded(memory, view, kind, fits) is None   # no relation words: size decides
 
 
 def test_what_a_put_changed_is_the_thing_put_down():
@@ -269,7 +210,7 @@ def test_what_a_put_changed_is_the_thing_put_down():
     after[5, 5] = 200              # the held object leaving the hand (Unity THOR draws it 0.4 m ahead)
     depth = np.ones((6, 6), np.float32)
     depth[5, 5] = 0.4
-    changed = movilan.changed_pixels(before, after, depth)
+    changed = mapping.changed_pixels(before, after, depth)
     assert changed.sum() == 4 and changed[2:4, 2:4].all()
-    assert movilan.place_distance((0.0, 0.0, 0.3, 1.0), 0.0, 0.0, 1.6) == pytest.approx(0.6)   # with a height: 3-D
-    assert movilan.place_distance((0.0, 0.0, 0.3), 0.0, 0.0, 1.6) == 0.0
+    assert mapping.place_distance((0.0, 0.0, 0.3, 1.0), 0.0, 0.0, 1.6) == pytest.approx(0.6)   # with a height: 3-D
+    assert mapping.place_distance((0.0, 0.0, 0.3), 0.0, 0.0, 1.6) == 0.0

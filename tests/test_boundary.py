@@ -340,15 +340,19 @@ def test_the_wrappers_own_refusals_are_plain(env):
 
 
 def test_the_agents_failure_tests_still_match_the_scrubbed_texts(env):
-    """movilan's substring checks (wrong_kind, already open / closed / on, is closed, bad interact mask)."""
-    import movilan
-    assert movilan.wrong_kind(ep.failure_reason("Mug|+01.00|+00.90|-01.00 must have the property CanPickup to "
-                                                "be picked up."))
-    assert movilan.wrong_kind(ep.failure_reason("Apple_8d3f is not a valid Object Type to be placed in Toilet_1a"))
-    assert movilan.wrong_kind(ep.failure_reason("This target object is NOT a receptacle!"))
-    assert "already closed" in ep.failure_reason("Cabinet|+00.10|+00.40|-01.20 is already closed")
-    assert "is closed" in ep.failure_reason("Fridge|-02.10|+00.00|+01.07 is closed: open it before putting anything in")
-    assert "bad interact mask" in ep.failure_reason("Bad interact mask. Couldn't locate target object").lower()
+    """skills.THOR_FAILURES reads the texts the agent is handed (ids and instance names scrubbed)."""
+    import skills
+    scrubbed = {
+        "Mug|+01.00|+00.90|-01.00 must have the property CanPickup to be picked up.": skills.CANNOT_PICK_UP,
+        "Apple_8d3f is not a valid Object Type to be placed in Toilet_1a": skills.WRONG_TYPE,
+        "This target object is NOT a receptacle!": skills.WRONG_TYPE,
+        "Cabinet|+00.10|+00.40|-01.20 is already closed": skills.IN_GOAL_STATE,
+        "can't toggle object on if it's already on!": skills.IN_GOAL_STATE,
+        "Fridge|-02.10|+00.00|+01.07 is closed: open it before putting anything in": skills.CLOSED,
+        "Bad interact mask. Couldn't locate target object": skills.NOTHING_THERE,
+    }
+    for text, kind in scrubbed.items():
+        assert skills.failure_kind(ep.failure_reason(text)) == kind, text
     assert ep.failure_reason("CounterTop_bafd4140 is blocking Agent 0 from moving 0") == \
         "the object is blocking Agent from moving"
 

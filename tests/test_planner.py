@@ -69,7 +69,7 @@ def test_toggle_look_heat():
     assert (b.subgoal, b.branch, b.actions) == ("Look", "manip_0", ("LookUp",))
     [b], = run_tree(P("heat the potato in the microwave", f"{ACT} - {TO} {RR} - {RO}"))
     assert (b.subgoal, b.objects[0][0], b.objects[1]) == ("HeatObject", "Potato", ("Microwave",))
-    steps = [a for a, _ in planner.expand(b)]
+    steps = [op.action for op in planner.compose(b)]
     assert steps == ["OpenObject", "PutObject", "CloseObject", "ToggleObjectOn", "ToggleObjectOff",
                      "OpenObject", "PickupObject", "CloseObject"]
 
