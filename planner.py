@@ -1,16 +1,35 @@
-"""Planning over the agent's grid (the paper's "planning" module, Sec. 3.5): A* over (cell, heading)
-states, and the expert's search for a pose from which an object can be interacted with.
+"""The paper's planning module (Sec. 3.5) on the agent's own map and words, in three parts:
 
-A state is ((i, k), heading): the reachable 0.25 m cell (x = 0.25 i, z = 0.25 k) and the yaw in
-degrees (0 looks along +z, 90 along +x, as THOR's `rotation.y`). Actions are THOR's MoveAhead,
-RotateLeft and RotateRight, one unit of cost each (ALFRED's expert counts low-level actions).
+1. A* over (cell, heading) states, and the breadth-first costs the expert uses to choose a pose. A state
+   is ((i, k), heading): the reachable 0.25 m cell (x = 0.25 i, z = 0.25 k) and the yaw in degrees (0 looks
+   along +z, 90 along +x, as THOR's `rotation.y`). Actions are THOR's MoveAhead, RotateLeft and
+   RotateRight, one unit of cost each (ALFRED's expert counts low-level actions).
 
-    actions = astar(house.reachable_cells, ((0, 0), 90), {((4, 2), 0)})  # ['MoveAhead', ..., 'RotateLeft']
+       actions = astar(house.reachable_cells, ((0, 0), 90), {((4, 2), 0)})  # ['MoveAhead', ..., 'RotateLeft']
+
+2. From instructions to behaviours: object names -> ranked house types (with the knowledge graph of
+   Sec. "Semantic object priors", mined from slot-labelled instructions by `python train.py graph`) and
+   the rule tree of high-level behaviours (Sec. "Planning"). Pure functions of the parse (models.parse),
+   the mined tables and the words.
+
+       model, tokenizer = models.load_joint_bert("checkpoints/lang.pt")
+       graph = load_graph("checkpoints/graph.json")
+       for sentence_behaviours in behaviours_for_annotation(model, tokenizer, task_desc, high_descs, graph):
+           ...   # one list of Behaviour per sentence, in order
+
+3. The composition table: `compose(b)` gives the operations the agent's skills run (skills.py), e.g. heat =
+   open the microwave, put, close, toggle on, toggle off, open, pick up, close.
 """
 import heapq
+import importlib.util
+import json
 import math
+import re
 from collections import deque
+from dataclasses import dataclass, field
 from functools import lru_cache
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -117,31 +136,10 @@ def horizon_actions(current, target):
     return ["LookDown"] * steps if steps > 0 else ["LookUp"] * -steps
 
 
-# =============================================================================================
-# From instructions to behaviours (the paper's Sec. "Planning": the rule tree of high-level
-# behaviours, and Sec. "Semantic object priors": the knowledge graph mined from slot-labelled
-# instructions). Pure functions of the parse (models.parse), the mined tables and the words.
-#
-#   model, tokenizer = models.load_joint_bert("checkpoints/lang.pt")
-#   graph = load_graph("checkpoints/graph.json")
-#   for sentence_behaviours in behaviours_for_annotation(model, tokenizer, task_desc, high_descs, graph):
-#       ...   # one list of Behaviour per sentence, in order
-#
-# Compositions (heat = open the microwave, put, close, toggle on, toggle off, open, pick up, close;
-# cool with the fridge; clean in the sink with the faucet) are one table, COMPOSITIONS: `compose(b)`
-# gives the operations the agent's skills run (skills.py).
-# =============================================================================================
-import importlib.util
-import json
-import re
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import NamedTuple
-
+# --- from instructions to behaviours -------------------------------------------------------
 SUBGOALS = ("GotoLocation", "PickupObject", "PutObject", "ToggleObject", "HeatObject", "CoolObject",
             "CleanObject", "SliceObject")
 NAVIGATION_ONLY = ("Navigate", "Look")  # scored as GotoLocation (ALFRED has no such sub-goal)
-BRANCHES = ("hard_nav", "arbitrary_nav", "targeted_nav", "manip_2", "manip_1", "manip_0")
 
 
 @dataclass(frozen=True)
@@ -414,7 +412,6 @@ VERB_OF = {w: s for s, ws in VERBS.items() for w in ws}
 ALL_VERBS = set(VERB_OF) | NAV_VERBS | OPEN_VERBS | LOOK_VERBS
 PUT_RELATIONS = {"in", "on", "into", "onto", "inside", "atop", "upon", "within", "in", "under", "beside", "next"}
 FROM_WORDS = {"from", "off", "out"}
-PRONOUNS = {"it", "them", "this", "that", "one", "item", "object", "thing"}
 NUMBERS = {"a": 1, "an": 1, "one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "seven": 7,
            "eight": 8, "nine": 9, "ten": 10, "couple": 2, "few": 3, "several": 4, "once": 1, "twice": 2}
 VAGUE = {"few", "several", "couple", "bit", "little", "slightly", "some", "forward", "ahead", "straight",
@@ -766,78 +763,97 @@ def _receptacle(place, place_span, spans, obj, state, graph, cfg):
     return place, ""
 
 
+def _record(subgoal, branch="", scores=(), actions=(), toggle="", words=None, note=""):
+    """A behaviour record: a Behaviour still holding its arguments' score tables ({type: score}) and,
+    for a pickup, where its object lies ("where"), which the GotoLocation before it goes to."""
+    return {"subgoal": subgoal, "branch": branch, "scores": list(scores), "where": {}, "actions": tuple(actions),
+            "toggle": toggle, "words": dict(words or {}), "note": note}
+
+
 def _sentence_records(words, slots, intent, state, graph, cfg, goal):
-    """Behaviour records of one sentence (dicts with score tables), updating the context state."""
-    records = []
-    held_before = dict(state["held"])
-    for a, b in clauses(words, slots) or [(0, 0)]:
+    """Behaviour records of one sentence, one per action clause (then composed: put in the microwave +
+    turn it on = heat), updating the context state."""
+    records, held_before = [], dict(state["held"])
+    parts = clauses(words, slots) or [(0, 0)]
+    for a, b in parts:
         subgoal, branch, spans, extra = clause_behaviour(words, slots, intent, a, b, graph)
-        rec = {"subgoal": subgoal, "branch": branch, "scores": [], "where": {}, "actions": tuple(extra.get("actions", ())),
-               "toggle": extra.get("toggle", ""), "words": _slot_words(words, slots, a, b), "note": extra.get("note", "")}
-        if subgoal in ("NoOp", "Navigate", "Look"):
-            records.append(rec)
-            continue
-        obj_span, place_span = _arguments(subgoal, spans, words, a, b, graph)
-        obj = _candidates(obj_span, "object", graph, cfg, state.get("room"))
-        place = _candidates(place_span, "place", graph, cfg, state.get("room"))
-        notes = []
-        if obj_span is not None:
-            rec["words"]["object"] = [w for w in obj_span[3]]
-        if place_span is not None:
-            rec["words"]["place"] = [w for w in place_span[3]]
-        if subgoal in ("PutObject", "HeatObject", "CoolObject", "CleanObject") and state["held"]:
-            obj = _add(_norm(obj), state["held"], cfg.held_weight)
-            notes.append("held")
-        elif not obj and subgoal in ("PickupObject", "SliceObject", "ToggleObject", "OpenObject", "CloseObject") and (
-                state["last_object"] or state["last_place"]):
-            obj = dict((state["last_place"] if subgoal in ("OpenObject", "CloseObject", "ToggleObject") else None)
-                       or state["last_object"])
-            notes.append("last named")
-        if subgoal == "PutObject":
-            place, why = _receptacle(place, place_span, spans, obj, state, graph, cfg)
-            if why:
-                notes.append(why)
-        if goal:
-            obj = _add(obj, goal, cfg.goal_weight, only=set(obj)) if obj else obj
-            place = _add(place, goal, cfg.goal_weight, only=set(place)) if place else place
-        if subgoal == "GotoLocation":
-            rec["scores"] = [place or obj]
-        elif subgoal == "PutObject":
-            rec["scores"] = [obj, place]
-        elif subgoal in CONTAINER_OF:
-            rec["scores"] = [obj, {t: 1.0 / (1 + i) for i, t in enumerate(CONTAINER_OF[subgoal])}]
-        else:
-            rec["scores"] = [obj]
-        if subgoal == "PickupObject":
-            rec["where"] = place or {t: float(n) for t, n in lies_on(graph, _ranked(obj, 1)[0] if obj else "").items()}
-        if subgoal in MANIPULATIONS and a > 0 and words[a - 1] == "to" and any(
-                r["subgoal"] in ("GotoLocation", "Navigate") for r in records):
-            notes.append("purpose")  # "walk to the counter to pick up the knife": the sentence is the walk
-        if (subgoal == "PickupObject" and obj and state["held"] and _ranked(obj, 1) == _ranked(state["held"], 1)
-                and len(clauses(words, slots)) > 1):
-            notes.append("carried")  # "take the egg and turn around": the egg is already held
-        rec["note"] = ", ".join(notes)
+        rec = _record(subgoal, branch, (), extra.get("actions", ()), extra.get("toggle", ""),
+                      _slot_words(words, slots, a, b), extra.get("note", ""))
+        if subgoal not in ("NoOp", "Navigate", "Look"):
+            obj, place, notes = _clause_arguments(rec, spans, words, a, b, state, graph, cfg, goal)
+            if subgoal in MANIPULATIONS and a > 0 and words[a - 1] == "to" and any(
+                    r["subgoal"] in ("GotoLocation", "Navigate") for r in records):
+                notes.append("purpose")  # "walk to the counter to pick up the knife": the sentence is the walk
+            if (subgoal == "PickupObject" and obj and state["held"] and _ranked(obj, 1) == _ranked(state["held"], 1)
+                    and len(parts) > 1):
+                notes.append("carried")  # "take the egg and turn around": the egg is already held
+            rec["note"] = ", ".join(notes)
+            _remember(state, rec, obj, place)
         records.append(rec)
-        # the context the next clauses read
-        if subgoal == "PickupObject" and obj:
-            state["held"], state["last_object"] = obj, obj
-            if rec["where"]:
-                state["last_place"] = rec["where"]
-        elif subgoal == "PutObject":
-            state["held"] = {}
-            if place:
-                state["last_place"] = place
-        elif subgoal == "GotoLocation" and rec["scores"][0]:
-            state["last_place"] = rec["scores"][0]
-        elif subgoal in ("SliceObject", "ToggleObject", "OpenObject") and obj:
-            state["last_object" if subgoal == "SliceObject" else "last_place"] = obj
-        if subgoal == "OpenObject" and obj:
-            state["opened"] = obj
-        elif subgoal in ("CloseObject", "GotoLocation"):
-            state["opened"] = {}
-        if subgoal in ("HeatObject", "CoolObject", "CleanObject") and obj:
-            state["last_object"] = obj
     return _compose(records, words, state.get("goal_states", frozenset()), held_before)
+
+
+def _clause_arguments(rec, spans, words, a, b, state, graph, cfg, goal):
+    """Fill in the score tables of one action clause's arguments: the types its phrases name, else the
+    held object (what is put, heated, cooled or cleaned) or the last one named; a put's receptacle
+    (_receptacle); the goal sentence's names weighted in. Returns (object, place, notes)."""
+    subgoal = rec["subgoal"]
+    obj_span, place_span = _arguments(subgoal, spans, words, a, b, graph)
+    obj = _candidates(obj_span, "object", graph, cfg, state.get("room"))
+    place = _candidates(place_span, "place", graph, cfg, state.get("room"))
+    for key, span in (("object", obj_span), ("place", place_span)):
+        if span is not None:
+            rec["words"][key] = list(span[3])
+    notes = []
+    if subgoal in ("PutObject", "HeatObject", "CoolObject", "CleanObject") and state["held"]:
+        obj = _add(_norm(obj), state["held"], cfg.held_weight)
+        notes.append("held")
+    elif not obj and subgoal in ("PickupObject", "SliceObject", "ToggleObject", "OpenObject", "CloseObject") and (
+            state["last_object"] or state["last_place"]):
+        obj = dict((state["last_place"] if subgoal in ("OpenObject", "CloseObject", "ToggleObject") else None)
+                   or state["last_object"])
+        notes.append("last named")
+    if subgoal == "PutObject":
+        place, why = _receptacle(place, place_span, spans, obj, state, graph, cfg)
+        if why:
+            notes.append(why)
+    if goal:
+        obj = _add(obj, goal, cfg.goal_weight, only=set(obj)) if obj else obj
+        place = _add(place, goal, cfg.goal_weight, only=set(place)) if place else place
+    if subgoal == "GotoLocation":
+        rec["scores"] = [place or obj]
+    elif subgoal == "PutObject":
+        rec["scores"] = [obj, place]
+    elif subgoal in CONTAINER_OF:
+        rec["scores"] = [obj, {t: 1.0 / (1 + i) for i, t in enumerate(CONTAINER_OF[subgoal])}]
+    else:
+        rec["scores"] = [obj]
+    if subgoal == "PickupObject":
+        rec["where"] = place or {t: float(n) for t, n in lies_on(graph, _ranked(obj, 1)[0] if obj else "").items()}
+    return obj, place, notes
+
+
+def _remember(state, rec, obj, place):
+    """The context the next clauses read: what is held, the last object and place named, what stands open."""
+    subgoal = rec["subgoal"]
+    if subgoal == "PickupObject" and obj:
+        state["held"], state["last_object"] = obj, obj
+        if rec["where"]:
+            state["last_place"] = rec["where"]
+    elif subgoal == "PutObject":
+        state["held"] = {}
+        if place:
+            state["last_place"] = place
+    elif subgoal == "GotoLocation" and rec["scores"][0]:
+        state["last_place"] = rec["scores"][0]
+    elif subgoal in ("SliceObject", "ToggleObject", "OpenObject") and obj:
+        state["last_object" if subgoal == "SliceObject" else "last_place"] = obj
+    if subgoal == "OpenObject" and obj:
+        state["opened"] = obj
+    elif subgoal in ("CloseObject", "GotoLocation"):
+        state["opened"] = {}
+    if subgoal in ("HeatObject", "CoolObject", "CleanObject") and obj:
+        state["last_object"] = obj
 
 
 STATE_WORDS = {
@@ -934,14 +950,13 @@ def annotation_behaviours(goal_parse, step_parses, graph=None, cfg=PlannerConfig
     room = room_kind([p.words for p in [goal_parse, *step_parses] if p is not None], graph)
     if goal_parse is not None:
         for span in object_spans(goal_parse.words, goal_parse.slots) or keyword_spans(goal_parse.words, graph):
-            goal = _add(goal, dict(name_candidates(span[3], "object", graph, cfg.top, room, cfg)), 1.0)
+            goal = _add(goal, _candidates(span, "object", graph, cfg, room), 1.0)
     state = {"held": {}, "last_object": {}, "last_place": {}, "opened": {}, "room": room,
              "goal_states": goal_states(goal_parse.words) if goal_parse is not None else frozenset()}
     per_sentence = []
     for p in step_parses:
         per_sentence.append(_sentence_records(p.words, p.slots, p.intent, state, graph, cfg, _norm(goal)) if p.words
-                            else [{"subgoal": "NoOp", "branch": "", "scores": [], "where": {}, "actions": (),
-                                   "toggle": "", "words": {}, "note": "empty sentence"}])
+                            else [_record("NoOp", note="empty sentence")])
     out = []
     for i, records in enumerate(per_sentence):
         following = per_sentence[i + 1] if i + 1 < len(per_sentence) else []
@@ -951,8 +966,7 @@ def annotation_behaviours(goal_parse, step_parses, graph=None, cfg=PlannerConfig
             if r["subgoal"] == "GotoLocation" and there:
                 r["scores"] = [_add(_norm(r["scores"][0]), there, cfg.next_weight)]
         if there and not any(r["subgoal"] in SUBGOALS for r in records):
-            records.append({"subgoal": "GotoLocation", "branch": "targeted_nav", "scores": [_norm(there)], "where": {},
-                            "actions": (), "toggle": "", "words": {}, "note": "next sentence"})
+            records.append(_record("GotoLocation", "targeted_nav", [_norm(there)], note="next sentence"))
         text = sentences[i] if sentences else " ".join(step_parses[i].words)
         out.append([_behaviour(r, text, cfg) for r in records])
     return out
