@@ -183,7 +183,7 @@ def normalise(sentence):
 
 _SINGULAR = {"knives": "knife", "shelves": "shelf", "loaves": "loaf", "leaves": "leaf", "halves": "half",
              "glasses": "glass", "boxes": "box", "dishes": "dish", "matches": "match", "brushes": "brush",
-             "potatoes": "potato", "tomatoes": "tomato", "keys": "key", "watches": "watch", "benches": "bench"}
+             "potatoes": "potato", "tomatoes": "tomato", "watches": "watch", "benches": "bench"}
 
 
 def singular(word):
@@ -217,53 +217,40 @@ def _metadata_types():
     return tuple(sorted({o["objectType"] for kind in data.values() for room in kind for o in room}))
 
 
-# Names annotators use for a type beyond its own words (ALFRED's sentences): a word may name several
-# types, most likely first; the scene settles which (the agent takes the first candidate it sees).
+# Names annotators use for a type beyond its own words (type_words already gives "apple", "butter
+# knife", "cellphone"), from ALFRED's sentences: a word may name several types, most likely first;
+# the scene settles which (the agent takes the first candidate it sees).
 NAMES = {
-    "fridge": ("Fridge",), "refrigerator": ("Fridge",), "freezer": ("Fridge",), "couch": ("Sofa",),
-    "sofa": ("Sofa",), "loveseat": ("Sofa",), "trash": ("GarbageCan",), "trashcan": ("GarbageCan",),
-    "trash can": ("GarbageCan",), "garbage": ("GarbageCan",), "bin": ("GarbageCan",),
-    "recycling bin": ("GarbageCan",), "wastebasket": ("GarbageCan",), "counter": ("CounterTop",),
-    "countertop": ("CounterTop",), "island": ("CounterTop",), "kitchen island": ("CounterTop",),
+    "refrigerator": ("Fridge",), "freezer": ("Fridge",), "couch": ("Sofa",), "loveseat": ("Sofa",),
+    "trash": ("GarbageCan",), "trashcan": ("GarbageCan",), "trash can": ("GarbageCan",), "garbage": ("GarbageCan",),
+    "bin": ("GarbageCan",), "recycling bin": ("GarbageCan",), "wastebasket": ("GarbageCan",),
+    "counter": ("CounterTop",), "island": ("CounterTop",), "kitchen island": ("CounterTop",),
     "sink": ("SinkBasin", "Sink"), "basin": ("SinkBasin", "BathtubBasin"), "tub": ("BathtubBasin",),
     "bathtub": ("BathtubBasin", "Bathtub"), "bath": ("BathtubBasin",), "stove": ("StoveBurner",),
     "burner": ("StoveBurner",), "oven": ("Microwave", "StoveBurner"), "range": ("StoveBurner",),
     "table": ("DiningTable", "SideTable", "CoffeeTable", "Desk"), "kitchen table": ("DiningTable",),
     "end table": ("SideTable",), "nightstand": ("SideTable",), "night stand": ("SideTable",),
-    "bedside table": ("SideTable",), "stand": ("SideTable", "TVStand"), "tv stand": ("TVStand",),
-    "knife": ("Knife", "ButterKnife"), "butter knife": ("ButterKnife",), "lamp": ("DeskLamp", "FloorLamp"),
-    "light": ("DeskLamp", "FloorLamp"), "phone": ("CellPhone",), "cellphone": ("CellPhone",),
-    "cell phone": ("CellPhone",), "remote": ("RemoteControl",), "key": ("KeyChain",),
-    "keychain": ("KeyChain",), "soap": ("SoapBar", "SoapBottle"), "sponge": ("DishSponge",),
-    "rag": ("Cloth",), "towel": ("HandTowel", "Cloth", "Towel"), "washcloth": ("Cloth",),
-    "loaf": ("Bread",), "glass": ("Cup",), "cup": ("Cup", "Mug"), "mug": ("Mug", "Cup"), "coffee cup": ("Mug",),
-    "tv": ("Television",), "television": ("Television",), "coffee maker": ("CoffeeMachine",),
-    "coffeemaker": ("CoffeeMachine",), "chair": ("ArmChair", "Chair"), "recliner": ("ArmChair",),
-    "bureau": ("Dresser",), "chest": ("Dresser",), "salt": ("SaltShaker",), "pepper": ("PepperShaker",),
-    "shaker": ("SaltShaker", "PepperShaker"), "bottle": ("SoapBottle", "WineBottle", "GlassBottle", "SprayBottle"),
-    "wine": ("WineBottle",), "disc": ("CD",), "disk": ("CD",), "card": ("CreditCard",),
-    "clock": ("AlarmClock",), "alarm": ("AlarmClock",), "racket": ("TennisRacket",),
-    "racquet": ("TennisRacket",), "bat": ("BaseballBat",), "ball": ("BasketBall",),
-    "basketball": ("BasketBall",), "figurine": ("Statue",), "sculpture": ("Statue",), "tissue": ("TissueBox",),
-    "tissues": ("TissueBox",), "paper": ("ToiletPaper", "Newspaper"), "toilet paper": ("ToiletPaper",),
-    "roll": ("ToiletPaper", "PaperTowelRoll"), "magazine": ("Newspaper",), "cupboard": ("Cabinet",),
-    "shelf": ("Shelf", "ShelvingUnit"), "bookshelf": ("Shelf",), "plant": ("HousePlant",),
-    "computer": ("Laptop",), "notebook": ("Laptop", "Book"), "pot": ("Pot",), "pan": ("Pan",),
-    "skillet": ("Pan",), "frying pan": ("Pan",), "spoon": ("Spoon", "Ladle"), "scoop": ("Ladle",),
-    "teapot": ("Kettle",), "kettle": ("Kettle",), "can": ("GarbageCan", "WateringCan"),
-    "spray": ("SprayBottle",), "cleaner": ("SprayBottle",), "toilet": ("Toilet",), "potty": ("Toilet",),
-    "plunger": ("Plunger",), "safe": ("Safe",), "box": ("Box", "TissueBox"), "cardboard box": ("Box",),
-    "cart": ("Cart",), "hamper": ("LaundryHamper",), "egg": ("Egg",), "bread": ("Bread",),
-    "lettuce": ("Lettuce",), "cabbage": ("Lettuce",), "apple": ("Apple",), "potato": ("Potato",),
-    "tomato": ("Tomato",), "candle": ("Candle",), "vase": ("Vase",), "watch": ("Watch",),
-    "pencil": ("Pencil",), "pen": ("Pen", "Pencil"), "marker": ("Pen",), "book": ("Book",),
-    "laptop": ("Laptop",), "pillow": ("Pillow",), "cushion": ("Pillow",), "ottoman": ("Ottoman",),
-    "footstool": ("Ottoman", "Footstool"), "bed": ("Bed",), "desk": ("Desk",), "dresser": ("Dresser",),
-    "drawer": ("Drawer",), "cabinet": ("Cabinet",), "microwave": ("Microwave",), "plate": ("Plate",),
-    "dish": ("Plate", "Bowl"), "bowl": ("Bowl",), "fork": ("Fork",), "spatula": ("Spatula",),
-    "ladle": ("Ladle",), "newspaper": ("Newspaper",), "cloth": ("Cloth",), "statue": ("Statue",),
-    "holder": ("HandTowelHolder", "ToiletPaperHanger"), "hanger": ("ToiletPaperHanger",),
-    "floor": ("Floor",), "faucet": ("Faucet",), "tap": ("Faucet",), "armchair": ("ArmChair",),
+    "bedside table": ("SideTable",), "stand": ("SideTable", "TVStand"), "knife": ("Knife", "ButterKnife"),
+    "lamp": ("DeskLamp", "FloorLamp"), "light": ("DeskLamp", "FloorLamp"), "phone": ("CellPhone",),
+    "remote": ("RemoteControl",), "key": ("KeyChain",), "soap": ("SoapBar", "SoapBottle"), "sponge": ("DishSponge",),
+    "rag": ("Cloth",), "towel": ("HandTowel", "Cloth", "Towel"), "washcloth": ("Cloth",), "loaf": ("Bread",),
+    "glass": ("Cup",), "cup": ("Cup", "Mug"), "mug": ("Mug", "Cup"), "coffee cup": ("Mug",), "tv": ("Television",),
+    "coffee maker": ("CoffeeMachine",), "coffeemaker": ("CoffeeMachine",), "chair": ("ArmChair", "Chair"),
+    "recliner": ("ArmChair",), "bureau": ("Dresser",), "chest": ("Dresser",), "salt": ("SaltShaker",),
+    "pepper": ("PepperShaker",), "shaker": ("SaltShaker", "PepperShaker"),
+    "bottle": ("SoapBottle", "WineBottle", "GlassBottle", "SprayBottle"), "wine": ("WineBottle",), "disc": ("CD",),
+    "disk": ("CD",), "card": ("CreditCard",), "clock": ("AlarmClock",), "alarm": ("AlarmClock",),
+    "racket": ("TennisRacket",), "racquet": ("TennisRacket",), "bat": ("BaseballBat",), "ball": ("BasketBall",),
+    "figurine": ("Statue",), "sculpture": ("Statue",), "tissue": ("TissueBox",), "tissues": ("TissueBox",),
+    "paper": ("ToiletPaper", "Newspaper"), "roll": ("ToiletPaper", "PaperTowelRoll"), "magazine": ("Newspaper",),
+    "cupboard": ("Cabinet",), "shelf": ("Shelf", "ShelvingUnit"), "bookshelf": ("Shelf",), "plant": ("HousePlant",),
+    "computer": ("Laptop",), "notebook": ("Laptop", "Book"), "skillet": ("Pan",), "frying pan": ("Pan",),
+    "spoon": ("Spoon", "Ladle"), "scoop": ("Ladle",), "teapot": ("Kettle",), "can": ("GarbageCan", "WateringCan"),
+    "spray": ("SprayBottle",), "cleaner": ("SprayBottle",), "potty": ("Toilet",), "box": ("Box", "TissueBox"),
+    "cardboard box": ("Box",), "cart": ("Cart",), "hamper": ("LaundryHamper",), "cabbage": ("Lettuce",),
+    "pen": ("Pen", "Pencil"), "marker": ("Pen",), "cushion": ("Pillow",), "footstool": ("Ottoman", "Footstool"),
+    "dish": ("Plate", "Bowl"), "holder": ("HandTowelHolder", "ToiletPaperHanger"), "hanger": ("ToiletPaperHanger",),
+    "tap": ("Faucet",),
 }
 PART_WORDS = {"slice", "piece", "half", "wedge", "chunk", "loaf", "set", "bunch", "head", "bit", "part",
               "portion", "quarter"}
@@ -361,10 +348,10 @@ def name_candidates(words, role="object", graph=None, k=6, room=None, cfg=None):
     suffixes = [" ".join(ws[i:]) for i in range(len(ws))]  # longest first
     hand = {}
     for phrase in suffixes:
-        for cand, weight in ((phrase, 1.0), (phrase.replace(" ", ""), 1.0)):
+        for cand in (phrase, phrase.replace(" ", "")):  # "trash can" and "trashcan"
             names = own.get(cand, []) + [t for t in NAMES.get(cand, ()) if t in types]
             for rank, t in enumerate(dict.fromkeys(names)):
-                hand[t] = max(hand.get(t, 0.0), weight / (1 + rank))
+                hand[t] = max(hand.get(t, 0.0), 1.0 / (1 + rank))
         if hand:
             break
     score = _norm1(hand)
@@ -393,7 +380,7 @@ def name_candidates(words, role="object", graph=None, k=6, room=None, cfg=None):
 # --- the rule tree (the paper's figure: navigation stack, manipulation stack) ---------------
 NAV_VERBS = {"go", "walk", "move", "head", "turn", "face", "step", "proceed", "continue", "come", "travel",
              "approach", "hang", "make", "veer", "cross", "run", "navigate", "back", "carry", "bring", "follow",
-             "stand", "circle", "pivot", "rotate", "spin", "go", "keep", "exit", "enter", "stop", "wait"}
+             "stand", "circle", "pivot", "rotate", "spin", "keep", "exit", "enter", "stop", "wait"}
 CARRY_VERBS = {"carry", "bring", "take", "move", "transport", "hold"}
 VERBS = {
     "PickupObject": {"pick", "take", "grab", "get", "remove", "lift", "retrieve", "collect", "hold", "obtain",
@@ -408,9 +395,10 @@ VERBS = {
 }
 OPEN_VERBS = {"open", "close", "shut"}
 LOOK_VERBS = {"look", "gaze", "glance", "tilt", "peer"}
+LOOK_UP, LOOK_DOWN = {"up", "upward", "upwards"}, {"down", "downward", "downwards"}
 VERB_OF = {w: s for s, ws in VERBS.items() for w in ws}
 ALL_VERBS = set(VERB_OF) | NAV_VERBS | OPEN_VERBS | LOOK_VERBS
-PUT_RELATIONS = {"in", "on", "into", "onto", "inside", "atop", "upon", "within", "in", "under", "beside", "next"}
+PUT_RELATIONS = {"in", "on", "into", "onto", "inside", "atop", "upon", "within", "under", "beside", "next"}
 FROM_WORDS = {"from", "off", "out"}
 NUMBERS = {"a": 1, "an": 1, "one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "seven": 7,
            "eight": 8, "nine": 9, "ten": 10, "couple": 2, "few": 3, "several": 4, "once": 1, "twice": 2}
@@ -467,6 +455,9 @@ def keyword_spans(words, graph=None):
     return spans
 
 
+LINKS = {"and", "then", "to", "please", "now", "also"}  # words before a verb that starts a new action
+
+
 def is_verb(words, slots, j):
     """Whether words[j] starts an action: a verb of the lexicon that the slot model labels as an action,
     or that opens the sentence or follows "and" / "then" / "to"."""
@@ -476,10 +467,10 @@ def is_verb(words, slots, j):
     if w in ("light", "power", "set", "rest", "back", "stand", "sit", "move", "return", "pull") and slots[j] not in (
             "action_navi", "action_n_navi"):
         return j == 0
-    if VERB_OF.get(w) == "SliceObject" and j and words[j - 1] not in ("and", "then", "to", "please", "now", "also"):
+    if VERB_OF.get(w) == "SliceObject" and j and words[j - 1] not in LINKS:
         return False  # "the apple slice", "a slice of bread": a noun
     return (slots[j] in ("action_navi", "action_n_navi") or j == 0
-            or words[j - 1] in ("and", "then", "to", "please", "now", "also", "next", "finally", "first"))
+            or words[j - 1] in LINKS | {"next", "finally", "first"})
 
 
 DETERMINERS = {"the", "a", "an", "your", "its", "my", "his", "her", "their", "top", "this", "that", "which"}
@@ -492,10 +483,6 @@ def clauses(words, slots):
         if is_verb(words, slots, j) and any(is_verb(words, slots, x) for x in range(starts[-1], j)):
             starts.append(j)
     return list(zip(starts, starts[1:] + [len(words)]))
-
-
-def _clause_verb(words, slots, a, b):
-    return next((words[j] for j in range(a, b) if is_verb(words, slots, j)), "")
 
 
 def _count(words):
@@ -522,11 +509,8 @@ def navigation_actions(words):
                                             ("turn", "hang", "make", "veer", "rotate", "pivot", "face")):
             actions.append("RotateLeft" if w == "left" else "RotateRight")
             hard = True
-        elif w in ("up", "upward", "upwards") and j and words[j - 1] in LOOK_VERBS:
-            actions.append("LookUp")
-            hard = True
-        elif w in ("down", "downward", "downwards") and j and words[j - 1] in LOOK_VERBS:
-            actions.append("LookDown")
+        elif w in LOOK_UP | LOOK_DOWN and j and words[j - 1] in LOOK_VERBS:
+            actions.append("LookUp" if w in LOOK_UP else "LookDown")
             hard = True
         elif w in ("step", "steps", "pace", "paces", "feet", "foot", "meters", "metres", "yards"):
             n = _count(words[max(0, j - 3):j + 1])
@@ -550,54 +534,51 @@ def _slot_words(words, slots, a, b):
 def clause_behaviour(words, slots, intent, a, b, graph=None):
     """The rule tree on one clause words[a:b] (one action): returns (subgoal, branch, spans, extra) where
     spans are the clause's object phrases and extra holds toggle / actions; the arguments are read from
-    the spans (and the context) by `sentence_behaviours`."""
+    the spans (and the context) by `_clause_arguments`."""
     ws, ss = words[a:b], slots[a:b]
     spans = [(lab, i + a, j + a, w) for lab, i, j, w in object_spans(ws, ss)]
     if not spans:
         spans = [(lab, i + a, j + a, w) for lab, i, j, w in keyword_spans(ws, graph)]
-    verb = _clause_verb(words, slots, a, b)
-    v = verb
+    v = next((words[j] for j in range(a, b) if is_verb(words, slots, j)), "")  # the clause's verb
     nxt = set(ws)
-    if v in LOOK_VERBS and nxt & {"up", "down", "upward", "upwards", "downward", "downwards"}:
+    one = "manip_1" if spans else "manip_0"  # a toggle or an open acts on one thing
+    if v in LOOK_VERBS and nxt & (LOOK_UP | LOOK_DOWN):
         actions, _ = navigation_actions(ws)
         return "Look", "manip_0", [], {"actions": actions}
-    if v == "turn" or v == "switch" or v == "toggle" or v in VERBS["ToggleObject"]:
+    if v == "turn" or v in VERBS["ToggleObject"]:
         on_off = [w for k, w in enumerate(ws) if w in ("on", "off") and (
             (k and ws[k - 1] == v) or k + 1 == len(ws) or ws[k + 1] not in DETERMINERS)]  # "turn on the lamp", not "on your right"
         directions = {"left", "right", "around", "back"} & nxt
         if on_off and (not directions or ws.index(on_off[0]) < min(ws.index(d) for d in directions)):
-            return "ToggleObject", "manip_1" if spans else "manip_0", spans, {"toggle": on_off[0]}
+            return "ToggleObject", one, spans, {"toggle": on_off[0]}
         if v != "turn":
-            return "ToggleObject", "manip_1" if spans else "manip_0", spans, {"toggle": "on"}
-    subgoal = VERB_OF.get(v)
+            return "ToggleObject", one, spans, {"toggle": "on"}
+    subgoal = VERB_OF.get(v)  # carry and bring name no manipulation: they walk with what is held
     j = ws.index(v) if v in ws else 0
+    after = ws[j + 1] if j + 1 < len(ws) else ""
     if v in ("take", "make", "hang") and set(ws[j + 1:j + 4]) & {"step", "steps", "left", "right", "turn", "u"} and (
-            j + 1 < len(ws) and (ws[j + 1] in NUMBERS or ws[j + 1].isdigit() or ws[j + 1] in (
-                "another", "big", "small", "few", "step", "steps", "left", "right", "sharp", "quick"))):
+            after in NUMBERS or after.isdigit() or after in (
+                "another", "big", "small", "few", "step", "steps", "left", "right", "sharp", "quick")):
         subgoal = None  # "take a step", "take a left": navigation
-    if v == "return" and j + 1 < len(ws) and ws[j + 1] in ("to", "back", "over"):
-        subgoal = None
-    if v == "get" and j + 1 < len(ws) and ws[j + 1] in ("to", "over", "closer", "near", "in", "back"):
-        subgoal = None
-    if v in CARRY_VERBS | {"hold"} and not nxt & {"from", "out", "off", "up"}:
+    if v == "return" and after in ("to", "back", "over") or v == "get" and after in (
+            "to", "over", "closer", "near", "in", "back"):
+        subgoal = None  # "return to the sink", "get closer to the bed": navigation
+    if v in CARRY_VERBS and not nxt & {"from", "out", "off", "up"}:
         to = [k for k, w in enumerate(ws) if w in ("to", "towards", "toward") and k > j + 1]
         if any(k + 1 < len(ws) and ws[k + 1] not in ALL_VERBS and not set(ws[k + 1:k + 3]) & {"left", "right", "side"}
                and ws[k - 1] not in ("next", "close", "closest", "adjacent", "nearest", "up") for k in to):
             subgoal = None  # carrying what is held to a place ("take the apple to the fridge"): navigation
-    if v in ("carry", "bring"):
-        subgoal = None
     if v in VERBS["PutObject"] and v in CARRY_VERBS and intent == "navigation":
         subgoal = None
     if v in OPEN_VERBS:
-        return "OpenObject" if v == "open" else "CloseObject", "manip_1" if spans else "manip_0", spans, {}
-    if subgoal is None and not verb and intent == "n_navigation" and spans:
-        # no verb the lexicon knows: guess from the words
-        subgoal = "PickupObject"
+        return "OpenObject" if v == "open" else "CloseObject", one, spans, {}
+    if subgoal is None and not v and intent == "n_navigation" and spans:
+        subgoal = "PickupObject"  # no verb the lexicon knows: guess from the words
     if subgoal is None:
         actions, hard = navigation_actions(ws)
         if spans:
             return "GotoLocation", "targeted_nav", spans, {"actions": actions}
-        if not actions and not verb:
+        if not actions and not v:
             return "NoOp", "", [], {"note": "no action and no object the house knows"}
         return "Navigate", "hard_nav" if hard else "arbitrary_nav", [], {"actions": actions or ("MoveAhead",) * 3}
     n = len(spans)
