@@ -95,24 +95,21 @@ def path_costs(cells, start):
     order, successor = _state_graph(frozenset(cells))
     number = {cell: n for n, cell in enumerate(order)}
     if start[0] not in number:  # off the grid: search the (cell, heading) states themselves
-        cost, queue = {start: 0}, deque([start])
-        while queue:
-            state = queue.popleft()
-            for _, nxt in successors(cells, state):
-                if nxt not in cost:
-                    cost[nxt] = cost[state] + 1
-                    queue.append(nxt)
-        return cost
-    first = 4 * number[start[0]] + start[1] // 90
-    cost = [-1] * len(successor)
-    cost[first], queue = 0, deque([first])
+        return _breadth_first(start, lambda state: [nxt for _, nxt in successors(cells, state)])
+    cost = _breadth_first(4 * number[start[0]] + start[1] // 90, lambda s: [t for t in successor[s] if t >= 0])
+    return {(order[s // 4], 90 * (s % 4)): c for s, c in sorted(cost.items())}
+
+
+def _breadth_first(first, neighbours):
+    """{state: number of steps from `first`} for every state reachable through `neighbours(state)`."""
+    cost, queue = {first: 0}, deque([first])
     while queue:
-        s = queue.popleft()
-        for t in successor[s]:
-            if t >= 0 and cost[t] < 0:
-                cost[t] = cost[s] + 1
-                queue.append(t)
-    return {(order[s // 4], 90 * (s % 4)): c for s, c in enumerate(cost) if c >= 0}
+        state = queue.popleft()
+        for nxt in neighbours(state):
+            if nxt not in cost:
+                cost[nxt] = cost[state] + 1
+                queue.append(nxt)
+    return cost
 
 
 @lru_cache(maxsize=8)
@@ -146,16 +143,14 @@ NAVIGATION_ONLY = ("Navigate", "Look")  # scored as GotoLocation (ALFRED has no 
 class Behaviour:
     """One high-level behaviour of the rule tree: what the agent does for (part of) a sentence."""
     subgoal: str
-    """ALFRED's vocabulary (GotoLocation, PickupObject, PutObject, ToggleObject, HeatObject, CoolObject,
-    CleanObject, SliceObject); the navigation-only "Navigate" (hard / arbitrary: `actions` says what)
-    and "Look"; "NoOp" when the sentence says nothing doable (`note` says why)."""
+    """One of ALFRED's SUBGOALS, OpenObject / CloseObject, the navigation-only "Navigate" (hard /
+    arbitrary: `actions` says what) and "Look", or "NoOp" when the sentence says nothing doable (`note` says why)."""
     branch: str
     """The rule-tree branch: hard_nav, arbitrary_nav, targeted_nav, manip_2, manip_1, manip_0 ("" for NoOp)."""
     objects: tuple
-    """Per argument a ranked tuple of house types: PutObject ((obj...), (receptacle...)), PickupObject
-    ((obj...),), GotoLocation ((place...),), HeatObject ((obj...), ("Microwave",)), CoolObject
-    ((obj...), ("Fridge",)), CleanObject ((obj...), ("SinkBasin",)), SliceObject ((obj...), ("Knife", ...)),
-    ToggleObject ((obj...),). Only the first len(ALFRED args) entries are scored."""
+    """Per argument a ranked tuple of house types: the object (a GotoLocation's place), then a put's
+    receptacle or the appliance / tool of CONTAINER_OF (heat, cool, clean, slice); scoring reads as
+    many as ALFRED's sub-goal has arguments."""
     actions: tuple = ()
     """Low-level actions for hard / arbitrary navigation and Look ("RotateLeft", "MoveAhead", ...)."""
     toggle: str = ""
@@ -914,12 +909,8 @@ def main_behaviour(behaviours):
             if b.subgoal in group and "purpose" not in b.note and "carried" not in b.note:
                 return b
     gotos = [b for b in behaviours if b.subgoal == "GotoLocation"]
-    if gotos:
-        return gotos[-1]
     moves = [b for b in behaviours if b.subgoal in NAVIGATION_ONLY]  # "hold the cup and look down": the look
-    if moves:
-        return moves[0]
-    return behaviours[0] if behaviours else Behaviour("NoOp", "", (), note="empty sentence")
+    return (gotos[-1:] or moves[:1] or behaviours[:1] or [Behaviour("NoOp", "", (), note="empty sentence")])[0]
 
 
 def annotation_behaviours(goal_parse, step_parses, graph=None, cfg=PlannerConfig(), sentences=None):
