@@ -321,8 +321,27 @@ def after(agent, mem, success, message):
             if last.name == "PutObject":
                 resolve_after_put(agent, mem, last)
         return mem
+    if failure_kind(message) == IN_GOAL_STATE and last.name in GOAL_STATES:
+        return in_goal_state(agent, mem, last, op)
     note(mem, f"{last.name} on {last.target} failed: {message}")
     return recover(agent, mem, last, op, message)
+
+
+GOAL_STATES = {"OpenObject": "open", "CloseObject": "closed", "ToggleObjectOn": "on", "ToggleObjectOff": "off"}
+
+
+def in_goal_state(agent, mem, last, op):
+    """THOR refused an open, close or toggle because its goal state already holds ("can't toggle object
+    on if it's already on!"): the operation is done, not failed, and the object memory learns the
+    state (an object found open is open; one found closed is not among the opened)."""
+    note(mem, f"the {last.target} is {GOAL_STATES[last.name]} already: done")
+    at = (last.x, last.z, last.y)
+    if last.name == "OpenObject":
+        mem.objects.opened.append((last.target, *at))
+        return advance(mem) if op is not None and op.action == "OpenObject" else mem
+    if last.name == "CloseObject":
+        mem.objects.opened = [o for o in mem.objects.opened if not same_opened(agent.cfg, o, last.target, at)]
+    return advance(mem)
 
 
 def record_success(agent, mem, last):
@@ -374,17 +393,12 @@ def resolve_after_put(agent, mem, last):
 
 
 def recover(agent, mem, last, op, message):
-    """A failed interaction: done when its goal state already holds; a closed receptacle is opened; a wrong
-    type is ruled out there and the next ranked type tried; otherwise retried from elsewhere, and given up
-    after cfg.max_retries."""
+    """A failed interaction whose goal state does not hold already: a closed receptacle is opened; a
+    wrong type is ruled out there and the next ranked type tried; otherwise retried from elsewhere, and
+    given up after cfg.max_retries."""
     kind, name = failure_kind(message), last.name
     where = (last.target, last.x, last.z, last.y)
     objects = mem.objects
-    if kind == IN_GOAL_STATE and name in ("OpenObject", "CloseObject", "ToggleObjectOn", "ToggleObjectOff"):
-        if name == "OpenObject":
-            objects.opened.append(where)
-            return advance(mem) if op is not None and op.action == "OpenObject" else mem
-        return advance(mem)
     if name == "PutObject" and kind == CLOSED:   # taken for one opened beside it: open it now
         objects.opened = [o for o in objects.opened if not same_opened(agent.cfg, o, last.target, where[1:])]
         return insert(mem, Op("open", "OpenObject", (last.target,), "closed", (last.x, last.z)))

@@ -245,3 +245,26 @@ def test_agree_on_objects_takes_the_later_sentences_name():
     assert first.objects == (("SprayBottle", "Bottle"),) and first.close == (1,) and second is put
     unchanged = Behaviour("PickupObject", "manip_1", (("Apple", "Tomato"),))
     assert movilan.agree_on_objects([unchanged, Behaviour("PickupObject", "manip_1", (("Tomato",),))])[0] is unchanged
+
+
+@pytest.mark.parametrize("action, message", [("ToggleObjectOn", "can't toggle object on if it's already on!"),
+                                             ("ToggleObjectOff", "can't toggle object off if it's already off!"),
+                                             ("CloseObject", "the object is already closed")])
+def test_a_toggle_or_close_whose_goal_state_holds_is_done_not_failed(action, message):
+    subgoal = "CloseObject" if action == "CloseObject" else "ToggleObject"
+    b = Behaviour(subgoal, "manip_1", (("Drawer",) if action == "CloseObject" else ("DeskLamp",),),
+                  toggle="off" if action == "ToggleObjectOff" else "on")
+    agent, memory = running([b, Behaviour("PickupObject", "manip_1", (("Book",),))])
+    memory.objects.opened = [("Drawer", 1.0, 1.0, 0.3)]
+    memory.last = movilan.LastAction(action, memory.plan.ops[0].types[0], 1.0, 1.0, 0.3)
+    after, _, _ = agent.perceive(fake_view(success=False, message=message), memory)
+    assert after.plan.at == 1 and after.plan.retries == 0 and not after.failed_behaviours
+    assert "already: done" in after.log[-1][2]
+    assert after.objects.opened == ([] if action == "CloseObject" else [("Drawer", 1.0, 1.0, 0.3)])
+
+
+def test_an_open_whose_goal_state_holds_is_done_and_remembered_open():
+    agent, memory = running([Behaviour("OpenObject", "manip_1", (("Cabinet",),))])
+    memory.last = movilan.LastAction("OpenObject", "Cabinet", 1.0, 1.0, 1.5)
+    after, _, _ = agent.perceive(fake_view(success=False, message="the object is already open"), memory)
+    assert after.plan.at == 1 and after.objects.opened == [("Cabinet", 1.0, 1.0, 1.5)]
