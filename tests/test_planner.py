@@ -107,6 +107,13 @@ def test_names_map_every_house_type_to_itself_and_knife_to_both_knives():
     assert planner.name_candidates(["Slices", "of", "apple"])[0][0] == "Apple"
 
 
+def test_hand_names_only_add_to_the_types_own_words():
+    own = planner.type_words(planner.house_types())   # "apple", "butter knife", "cellphone", ...
+    assert [k for k, types in planner.NAMES.items() if own.get(k) == list(types)] == []
+    for word, t in [("fridge", "Fridge"), ("apple", "Apple"), ("butter knife", "ButterKnife"), ("cellphone", "CellPhone")]:
+        assert planner.name_candidates(word.split())[0][0] == t, word
+
+
 def test_names_back_off_to_known_suffixes_parts_and_mined_counts():
     assert planner.name_candidates(["small", "side", "table"])[0][0] == "SideTable"
     assert planner.name_candidates(["fridge", "door"])[0][0] == "Fridge"
