@@ -268,3 +268,19 @@ def test_an_open_whose_goal_state_holds_is_done_and_remembered_open():
     memory.last = movilan.LastAction("OpenObject", "Cabinet", 1.0, 1.0, 1.5)
     after, _, _ = agent.perceive(fake_view(success=False, message="the object is already open"), memory)
     assert after.plan.at == 1 and after.objects.opened == [("Cabinet", 1.0, 1.0, 1.5)]
+
+
+def test_the_rules_page_names_functions_and_tests_that_exist():
+    import importlib
+    import re
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    page = (root / "docs" / "agent_rules.md").read_text()
+    tests = "".join(p.read_text() for p in (root / "tests").glob("test_*.py"))
+    for name in set(re.findall(r"\b(test_\w+)\b(?!\.py)", page)):
+        assert f"def {name}(" in tests, name
+    for module, name in set(re.findall(r"`(mapping|skills|movilan|planner)\.(?!py`)(\w+)", page)):
+        assert hasattr(importlib.import_module(module), name), f"{module}.{name}"
+    for name in set(re.findall(r"`(\w+)`", page)) & {"min_pixels", "receptacle_pixels", "search_steps",
+                                                      "narrow_steps", "max_retries"}:
+        assert hasattr(movilan.AgentConfig, name), name
