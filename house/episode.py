@@ -187,7 +187,7 @@ def summarize(records):
 # ---------------------------------------------------------------------------------------------
 # An episode in the built-in house: the wrapper both the expert replay and the agent act through.
 # ---------------------------------------------------------------------------------------------
-# What the agent may see of an Event (DESIGN.md "What the agent may see"): ALFRED's evaluation loop
+# What the agent may see of an Event (docs/DESIGN.md, "What the agent sees, and why"): ALFRED's evaluation loop
 # hands its model the frame only; here RGB, depth, lastActionSuccess and a failure reason with every
 # objectId, instance name and number removed, plus, for the +GTSeg ablation, anonymous instances with
 # their types.

@@ -1,5 +1,5 @@
 """Ground-truth egocentric maps of the built-in house, for training the mapping GCN, scoring it, and
-the "+PerfectMap" ablation (DESIGN.md: never handed to the agent otherwise).
+the "+PerfectMap" ablation (docs/DESIGN.md: never handed to the agent otherwise).
 
 Labels in the paper's order: 0 unknown, 1 navigable, 2 target, 3 obstacle, on the agent's grid (cells
 of 0.25 m centred on the positions the agent can stand on):

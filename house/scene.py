@@ -14,7 +14,7 @@ import numpy as np
 from house.renderer import FACE_SHADE, NEAR, box_faces, camera_axes, camera_rays, instance_color, segmentation_colors, type_color
 
 # ---------------------------------------------------------------------------------------------
-# THOR / ALFRED constants (DESIGN.md)
+# THOR / ALFRED constants (docs/DESIGN.md, "AI2-THOR and ALFRED facts the code matches")
 GRID = 0.25                # metres per MoveAhead and per reachable cell
 ROTATE_STEP = 90.0         # RotateLeft / RotateRight
 LOOK_STEP = 15.0           # LookUp / LookDown; THOR horizon: positive looks down
@@ -29,7 +29,7 @@ DATA_PACKAGES = {"procthor": "procthor==0.0.1.dev2", "alfworld": "alfworld==0.4.
 
 
 def package_dir(name):
-    """Folder of an installed data package, read as files and never imported (DESIGN.md)."""
+    """Folder of an installed data package, read as files and never imported (docs/DESIGN.md, "External data packages")."""
     spec = importlib.util.find_spec(name)
     if spec is None or not spec.submodule_search_locations:
         pin = DATA_PACKAGES.get(name, name)

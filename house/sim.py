@@ -1,6 +1,6 @@
 """The built-in house: AI2-THOR's 120 iTHOR rooms as boxes (drawn by renderer.py), THOR's action
 semantics, and a server that the unmodified `ai2thor.controller.Controller` drives over its own
-FIFO protocol (DESIGN.md, "AI2-THOR / ALFRED facts").
+FIFO protocol (docs/DESIGN.md, "AI2-THOR and ALFRED facts the code matches").
 
 Why: Unity AI2-THOR cannot be downloaded on a laptop without an X server. The agent talks to this
 house through `controller.step(dict) -> ai2thor.server.Event`, exactly as it talks to Unity THOR.

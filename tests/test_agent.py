@@ -20,7 +20,7 @@ ALLOWED = {"rgb", "depth", "lastActionSuccess", "errorMessage", "instances", "in
 
 
 class Guarded(dict):
-    """An observation whose every key outside what DESIGN.md allows raises when read."""
+    """An observation whose every key outside what docs/DESIGN.md allows raises when read."""
 
     def __getitem__(self, key):
         if key not in ALLOWED:
