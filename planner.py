@@ -725,7 +725,7 @@ def _receptacle(place, place_span, spans, obj, state, graph, cfg):
     the fridge, put the egg on the top shelf"), else to the last place; so does no place at all."""
     top = _ranked(place, 1)
     landmark = bool(top) and (not is_receptacle(top[0], graph) or top == _ranked(obj, 1))
-    part = place_span is not None and singular(place_span[3][-1]) in PART_OF_PLACE | {"shelf", "rack"}
+    part = place_span is not None and singular(place_span[3][-1]) in PART_OF_PLACE
     if landmark:
         for s in spans:
             if s[1] >= place_span[2]:
