@@ -168,34 +168,34 @@ def bench_map(ckpt, n=20):
     persistent-map update + window, on one thread (views rendered beforehand, not timed)."""
     import numpy as np
     import torch
-    import movilan
+    import mapping
     from house import maps
     from models import DenseGCN, DenseGCNConfig, load_gcn
     torch.set_num_threads(1)
     gcn = load_gcn(ckpt) if Path(ckpt).exists() else DenseGCN(DenseGCNConfig()).eval()
-    cfg = movilan.MappingConfig(size=gcn.cfg.size)
+    cfg = mapping.MappingConfig(size=gcn.cfg.size)
     house = sim.alfred_house("FloorPlan201")
     rng = np.random.default_rng(0)
     poses = [(*house.reachable[rng.integers(len(house.reachable))], 90.0 * rng.integers(4)) for _ in range(n)]
     panoramas = [maps.panorama(house, pose, 30.0) for pose in poses]
-    movilan.refine_map(gcn, movilan.project_panorama(panoramas[0], "Sofa", cfg))          # warm up
+    mapping.refine_map(gcn, mapping.project_panorama(panoramas[0], "Sofa", cfg))          # warm up
     t0 = time.perf_counter()
-    projections = [movilan.project_panorama(views, "Sofa", cfg) for views in panoramas]
+    projections = [mapping.project_panorama(views, "Sofa", cfg) for views in panoramas]
     t1 = time.perf_counter()
     for p in projections:
-        movilan.refine_map(gcn, p)
+        mapping.refine_map(gcn, p)
     t2 = time.perf_counter()
     sparse = (t2 - t1) / n
     with torch.no_grad():   # the paper's dense (A + I) H, the reference the cross convolution equals
         for p in projections[:5]:
-            gcn(torch.from_numpy(movilan.gcn_features(p))[None], dense=True)
+            gcn(torch.from_numpy(mapping.gcn_features(p))[None], dense=True)
     dense = (time.perf_counter() - t2) / 5
     t2 = time.perf_counter()
-    amap = movilan.new_map(cfg)
+    amap = mapping.new_map(cfg)
     for views in panoramas[:5]:
         for v in views:
-            amap = movilan.update_map(amap, v, movilan.Pose(0, 0, v["theta"], 30.0), cfg)
-        movilan.map_window(amap, movilan.Pose(0, 0, 0.0, 30.0), "Sofa", cfg)
+            amap = mapping.update_map(amap, v, mapping.Pose(0, 0, v["theta"], 30.0), cfg)
+        mapping.map_window(amap, mapping.Pose(0, 0, 0.0, 30.0), "Sofa", cfg)
     t3 = time.perf_counter()
     print(f"map_projection: {1000 * (t1 - t0) / n:.1f} ms per panorama (4 views of 300x300)")
     print(f"map_gcn: {1000 * sparse:.1f} ms per panorama ({gcn.cfg.layers} layers of {gcn.cfg.hidden}, "
@@ -217,11 +217,11 @@ def median_ms(n, inputs, f):
 
 def bench_seg(ckpt=None, n=30):
     """Milliseconds to segment one 300x300 frame on one thread (U-Net classes + instance split, as
-    movilan.segment does), and its parts: the backbone alone and the instance split. Frames from
+    mapping.segment does), and its parts: the backbone alone and the instance split. Frames from
     the unseen rooms; an untrained decoder (same cost) when the checkpoint is absent."""
     import torch
     import models
-    import movilan
+    import mapping
     from house.samples import perception_frames, segmentation_classes
     torch.set_num_threads(1)
     if ckpt and Path(ckpt).exists():
@@ -232,10 +232,10 @@ def bench_seg(ckpt=None, n=30):
     small = lambda fr: torch.nn.functional.interpolate(torch.from_numpy(fr.rgb).permute(2, 0, 1)[None].float(),
                                                        size=(model.cfg.encoder_size,) * 2, mode="bilinear")
     with torch.no_grad():
-        total = median_ms(n, len(frames), lambda i: movilan.segment(model, frames[i].rgb, frames[i].depth))
+        total = median_ms(n, len(frames), lambda i: mapping.segment(model, frames[i].rgb, frames[i].depth))
         enc = median_ms(n, len(frames), lambda i: model.backbone.features(small(frames[i])))
     classes = [model.classify(torch.from_numpy(fr.rgb).permute(2, 0, 1)[None])[0].numpy() for fr in frames]
-    split = median_ms(n, len(frames), lambda i: movilan.split_instances(classes[i], frames[i].depth,
+    split = median_ms(n, len(frames), lambda i: mapping.split_instances(classes[i], frames[i].depth,
                                                                         model.cfg.classes, rgb=frames[i].rgb))
     print(f"segment_300x300: {total:.1f} ms per frame (median of {n}, 1 thread; encoder at "
           f"{model.cfg.encoder_size}x{model.cfg.encoder_size})")

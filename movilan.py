@@ -8,7 +8,6 @@ memory) in mapping.py; language understanding and LingUNet as nn.Modules in mode
 A* and the composition table in planner.py; the behaviours as skills in skills.py; cross-modal
 grounding and disambiguation below, then the agent.
 """
-import copy
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple

@@ -278,28 +278,28 @@ GCN_DATA_VERSION = 2
 
 def gcn_data(cfg: GCNTrainConfig, map_cfg, cache: Path) -> dict:
     """(projection, truth) pairs cached in one .npz per (samples, seed, grid) under `cache`."""
-    import movilan
+    import mapping
     from house.samples import map_arrays
     path = Path(cache) / f"gcn_{cfg.samples}_{cfg.data_seed}_{map_cfg.size}_v{GCN_DATA_VERSION}.npz"
-    return map_arrays(path, cfg.samples, cfg.data_seed, map_cfg.size, movilan.TARGET_SIZE_GROUPS,
-                      lambda views, target: movilan.project_panorama(views, target, map_cfg),
-                      len(movilan.EVIDENCE_CHANNELS))
+    return map_arrays(path, cfg.samples, cfg.data_seed, map_cfg.size, mapping.TARGET_SIZE_GROUPS,
+                      lambda views, target: mapping.project_panorama(views, target, map_cfg),
+                      len(mapping.EVIDENCE_CHANNELS))
 
 
 def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
     import numpy as np
-    import movilan
+    import mapping
     from models import DenseGCN
     t0 = time.perf_counter()
     torch.manual_seed(cfg.seed)
-    map_cfg = movilan.MappingConfig(size=model_cfg.size)
+    map_cfg = mapping.MappingConfig(size=model_cfg.size)
     data = gcn_data(cfg, map_cfg, cache)
     n_val = max(1, int(round(cfg.val_fraction * len(data["p"]))))
     s = model_cfg.size
     proj = torch.from_numpy(data["p"].astype(np.float32))                             # (n, s, s, C)
     truth = torch.from_numpy(data["truth"].astype(np.int64))                          # (n, s, s)
     train_p, train_y, val_y = proj[:-n_val], truth[:-n_val], truth[-n_val:]
-    val_x = torch.from_numpy(movilan.gcn_features(data["p"][-n_val:].astype(np.float32)))  # (n_val, N, F)
+    val_x = torch.from_numpy(mapping.gcn_features(data["p"][-n_val:].astype(np.float32)))  # (n_val, N, F)
     model = DenseGCN(model_cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(len(train_p) / cfg.batch_size)
@@ -309,7 +309,7 @@ def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
           f"{total} steps; {n_val} held out", flush=True)
     step, losses = 0, []
     class_weight = torch.ones(model_cfg.classes)
-    class_weight[movilan.TARGET] = cfg.target_weight
+    class_weight[mapping.TARGET] = cfg.target_weight
     for epoch in range(cfg.epochs):
         model.train()
         order = torch.randperm(len(train_p))
@@ -317,7 +317,7 @@ def train_gcn(cfg: GCNTrainConfig, model_cfg, out: Path, cache: Path) -> dict:
         for i in range(0, len(order), cfg.batch_size):
             idx = order[i:i + cfg.batch_size]
             k = int(torch.randint(8, ()))
-            x = torch.from_numpy(movilan.gcn_features(dihedral(train_p[idx], k).numpy()))  # (B, N, F)
+            x = torch.from_numpy(mapping.gcn_features(dihedral(train_p[idx], k).numpy()))  # (B, N, F)
             y = dihedral(train_y[idx], k).reshape(len(idx), s * s)
             loss = F.nll_loss(model(x).reshape(-1, model_cfg.classes), y.reshape(-1), weight=class_weight)
             opt.zero_grad()

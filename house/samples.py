@@ -151,7 +151,7 @@ def map_samples(split, n, seed, size, size_groups, project, placements=False, ho
     """n (projection, true map) pairs at random reachable poses of the rooms of `split` (a
     house.config split name), one 4-view panorama each, on an s x s window (`size`). Yields dicts with
     p (s, s, C), truth (s, s), target, group, room, pose. `project(views, target_type)` is the agent's
-    projection of a panorama (movilan.project_panorama); `size_groups` (group -> types) picks the
+    projection of a panorama (mapping.project_panorama); `size_groups` (group -> types) picks the
     targets (mapping_target). `placements`: re-place the pickupable objects per room (the generator's
     object placements) rather than the room's own. The first `keep_views` samples also keep their
     views (with RGB), for pictures. `horizons`: a panorama at each (4 views apiece), all averaged

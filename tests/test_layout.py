@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 import models
-import movilan
+import mapping
 from house import config, episode, instructions, maps, scene, sim
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -145,4 +145,4 @@ def test_map_labels_are_numbered_alike_on_both_sides():
     """The agent cannot import the house, so the true map of + PerfectMap (house/maps.py) and the agent's
     map each name the paper's cell labels; they must agree."""
     assert (maps.UNKNOWN, maps.NAVIGABLE, maps.TARGET, maps.OBSTACLE) == \
-        (movilan.UNKNOWN, movilan.NAVIGABLE, movilan.TARGET, movilan.OBSTACLE) == (0, 1, 2, 3)
+        (mapping.UNKNOWN, mapping.NAVIGABLE, mapping.TARGET, mapping.OBSTACLE) == (0, 1, 2, 3)

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-import movilan
+import mapping
 from house import maps, scene, sim
 from models import DenseGCN, DenseGCNConfig, GCNLayer, cross_aggregate, lattice_adjacency, load_gcn
 
 ROOT = Path(__file__).resolve().parents[1]
 
-CFG = movilan.MappingConfig()
+CFG = mapping.MappingConfig()
 H = W = 90
 
 
@@ -50,24 +50,24 @@ TYPES = {1: "Floor", 2: "Sofa"}
 @pytest.mark.parametrize("theta", [0.0, 90.0, 180.0, 270.0])
 def test_projection_puts_a_box_at_its_cells(horizon, theta):
     depth, instances = ray_cast(*BOX, horizon)
-    classes = movilan.pixel_classes(instances, TYPES, "Sofa")
-    p = movilan.project_view(depth, classes, horizon, theta, CFG)             # (s, s, 4)
+    classes = mapping.pixel_classes(instances, TYPES, "Sofa")
+    p = mapping.project_view(depth, classes, horizon, theta, CFG)             # (s, s, 4)
     c = CFG.size // 2
     ahead = {0.0: (-1, 0), 90.0: (0, 1), 180.0: (1, 0), 270.0: (0, -1)}[theta]  # (row, col) step of "ahead"
     expected = {(c + k * ahead[0], c + k * ahead[1]) for k in (3, 4, 5)}
-    hit = {tuple(rc) for rc in np.argwhere(p[..., movilan.TARGET_HITS] > 0)}
+    hit = {tuple(rc) for rc in np.argwhere(p[..., mapping.TARGET_HITS] > 0)}
     assert hit and hit <= expected, (hit, expected)
     assert (c + 3 * ahead[0], c + 3 * ahead[1]) in hit                      # the front face
-    assert p[..., movilan.OBSTACLE_HITS].sum() == 0
-    assert p[..., movilan.TALL_HITS].sum() > 0 if horizon < 60 else True   # its top half is > 1.5 m
-    floor = np.argwhere(p[..., movilan.FLOOR] > 0)
+    assert p[..., mapping.OBSTACLE_HITS].sum() == 0
+    assert p[..., mapping.TALL_HITS].sum() > 0 if horizon < 60 else True   # its top half is > 1.5 m
+    floor = np.argwhere(p[..., mapping.FLOOR] > 0)
     if horizon == 0.0:                                                      # at 0 the near floor is never seen
         assert (np.abs(floor - c).max(1) >= 5).all()
 
 
 def test_free_space_is_what_the_rays_pass_through():
     depth, _ = ray_cast(*BOX, 30.0)
-    fs = movilan.free_space(depth, 30.0, CFG.size, CFG)                      # (s, s, 6)
+    fs = mapping.free_space(depth, 30.0, CFG.size, CFG)                      # (s, s, 6)
     free, seen = fs[..., :3], fs[..., 3:]                                     # per height
     c = CFG.size // 2
     assert ((free > 0) <= (seen > 0)).all()
@@ -81,7 +81,7 @@ def test_free_space_is_what_the_rays_pass_through():
 
 def test_projection_equations_match_the_ray_caster():
     depth, instances = ray_cast(*BOX, 30.0)
-    x, z, y = movilan.agent_points(depth, 30.0, CFG)
+    x, z, y = mapping.agent_points(depth, 30.0, CFG)
     assert np.abs(y[(instances == 1) & (depth < 19.9)]).max() < 1e-3         # floor pixels land at Y = 0
     points = np.stack([x, y, z], -1)[instances == 2]                         # box pixels on the box
     assert (points > np.array(BOX[0]) - 1e-3).all() and (points < np.array(BOX[1]) + 1e-3).all()
@@ -92,12 +92,12 @@ def test_panorama_is_the_average_of_the_rotated_views():
     for theta in (0.0, 90.0, 180.0, 270.0):
         depth, instances = ray_cast(*BOX, 30.0)
         views.append({"depth": depth, "instances": instances, "instance_types": TYPES, "horizon": 30.0, "theta": theta})
-    p = movilan.project_panorama(views, "Sofa", CFG)
-    one = movilan.project_view(views[0]["depth"], movilan.pixel_classes(views[0]["instances"], TYPES, "Sofa"), 30.0, 0.0, CFG)
+    p = mapping.project_panorama(views, "Sofa", CFG)
+    one = mapping.project_view(views[0]["depth"], mapping.pixel_classes(views[0]["instances"], TYPES, "Sofa"), 30.0, 0.0, CFG)
     assert np.allclose(p, sum(np.rot90(one, k=-k, axes=(0, 1)) for k in range(4)) / 4)
-    labels = movilan.projection_labels(p)
+    labels = mapping.projection_labels(p)
     c = CFG.size // 2
-    assert labels[c - 3, c] == labels[c, c + 4] == movilan.TARGET
+    assert labels[c - 3, c] == labels[c, c + 4] == mapping.TARGET
 
 
 def test_bad_frames_are_one_clear_error():
@@ -105,11 +105,11 @@ def test_bad_frames_are_one_clear_error():
     bad = depth.copy()
     bad[3, 4] = np.nan
     with pytest.raises(ValueError, match="NaN"):
-        movilan.project_view(bad, instances, 30.0, 0.0, CFG)
+        mapping.project_view(bad, instances, 30.0, 0.0, CFG)
     with pytest.raises(ValueError, match="shape"):
-        movilan.project_view(depth[None], instances, 30.0, 0.0, CFG)
+        mapping.project_view(depth[None], instances, 30.0, 0.0, CFG)
     with pytest.raises(ValueError, match="target type"):
-        movilan.pixel_classes(instances, TYPES, "")
+        mapping.pixel_classes(instances, TYPES, "")
 
 
 def test_gcn_layer_is_algorithm_1_written_out():
@@ -175,37 +175,37 @@ def test_persistent_map_keeps_what_was_seen_and_marks_a_collision():
     depth, instances = ray_cast(*BOX, 30.0)
     seen = {"depth": depth, "instances": instances, "instance_types": TYPES}
     blank = {"depth": np.full_like(depth, 19.99), "instances": np.zeros_like(instances), "instance_types": {}}
-    m0 = movilan.new_map(CFG)
-    pose = movilan.Pose(2, -1, 90.0, 30.0)                   # facing the start frame's +x
-    m1 = movilan.update_map(m0, seen, pose, CFG)
+    m0 = mapping.new_map(CFG)
+    pose = mapping.Pose(2, -1, 90.0, 30.0)                   # facing the start frame's +x
+    m1 = mapping.update_map(m0, seen, pose, CFG)
     assert m0.objects.shape[-1] == 0 and m0.floor.sum() == 0   # the old map is unchanged
     turned = pose._replace(heading=270.0)
-    m2 = movilan.update_map(m1, blank, turned, CFG)            # turned away, sees nothing
+    m2 = mapping.update_map(m1, blank, turned, CFG)            # turned away, sees nothing
     c = CFG.size // 2
-    p, _, visited = movilan.map_window(m2, pose, "Sofa", CFG)
-    assert p[c - 4, c, movilan.TARGET_HITS] > 0 and visited[c, c]
-    p_back, _, _ = movilan.map_window(m2, turned, "Sofa", CFG)
-    assert p_back[c + 4, c, movilan.TARGET_HITS] > 0           # now behind the agent
-    m3 = movilan.register_collision(m2, turned)
-    _, collision, _ = movilan.map_window(m3, turned, "Sofa", CFG)
+    p, _, visited = mapping.map_window(m2, pose, "Sofa", CFG)
+    assert p[c - 4, c, mapping.TARGET_HITS] > 0 and visited[c, c]
+    p_back, _, _ = mapping.map_window(m2, turned, "Sofa", CFG)
+    assert p_back[c + 4, c, mapping.TARGET_HITS] > 0           # now behind the agent
+    m3 = mapping.register_collision(m2, turned)
+    _, collision, _ = mapping.map_window(m3, turned, "Sofa", CFG)
     assert collision[c - 1, c] and collision.sum() == 1
     gcn = DenseGCN(DenseGCNConfig(layers=1, hidden=8)).eval()
-    labels, logp = movilan.refine_map(gcn, *movilan.map_window(m3, turned, "Sofa", CFG))
-    assert labels[c - 1, c] == movilan.OBSTACLE and labels[c, c] == movilan.NAVIGABLE and logp.shape == (33, 33, 4)
+    labels, logp = mapping.refine_map(gcn, *mapping.map_window(m3, turned, "Sofa", CFG))
+    assert labels[c - 1, c] == mapping.OBSTACLE and labels[c, c] == mapping.NAVIGABLE and logp.shape == (33, 33, 4)
     with pytest.raises(ValueError, match="multiple of 90"):
-        movilan.update_map(m0, seen, pose._replace(heading=45.0), CFG)
+        mapping.update_map(m0, seen, pose._replace(heading=45.0), CFG)
 
 
 def test_persistent_map_of_a_panorama_equals_the_panorama():
-    m = movilan.new_map(CFG)
+    m = mapping.new_map(CFG)
     views = []
     for k, theta in enumerate((0.0, 90.0, 180.0, 270.0)):
         box = ([-0.1 + 0.3 * k, 0.0, 0.8], [0.1 + 0.3 * k, 1.6, 1.2])
         depth, instances = ray_cast(*box, 30.0)
         views.append({"depth": depth, "instances": instances, "instance_types": TYPES, "horizon": 30.0, "theta": theta})
-        m = movilan.update_map(m, views[-1], movilan.Pose(0, 0, theta, 30.0), CFG)
-    p, _, _ = movilan.map_window(m, movilan.Pose(0, 0, 0.0, 30.0), "Sofa", CFG)
-    assert np.allclose(p, 4 * movilan.project_panorama(views, "Sofa", CFG))
+        m = mapping.update_map(m, views[-1], mapping.Pose(0, 0, theta, 30.0), CFG)
+    p, _, _ = mapping.map_window(m, mapping.Pose(0, 0, 0.0, 30.0), "Sofa", CFG)
+    assert np.allclose(p, 4 * mapping.project_panorama(views, "Sofa", CFG))
 
 
 # -- the house's true maps --------------------------------------------------------------------
@@ -261,10 +261,10 @@ def test_persistent_map_takes_the_agents_observation():
     house = sim.House("FloorPlan201")
     event = house.step(action="LookDown", degrees=30)
     obs = episode.agent_view(event, ground_truth_segmentation=True)   # what eval.py hands the agent (+GTSeg)
-    pose = movilan.Pose(0, 0, 0.0, 30.0)
-    amap = movilan.update_map(movilan.new_map(CFG), obs, pose, CFG)
-    p, _, _ = movilan.map_window(amap, pose, "Sofa", CFG)
-    assert p[..., movilan.FLOOR].sum() > 0 and p[..., movilan.TARGET_HITS].sum() > 0
+    pose = mapping.Pose(0, 0, 0.0, 30.0)
+    amap = mapping.update_map(mapping.new_map(CFG), obs, pose, CFG)
+    p, _, _ = mapping.map_window(amap, pose, "Sofa", CFG)
+    assert p[..., mapping.FLOOR].sum() > 0 and p[..., mapping.TARGET_HITS].sum() > 0
     assert "Floor" not in amap.types and "Wall" in amap.types
 
 

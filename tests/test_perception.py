@@ -171,8 +171,8 @@ def test_head_argmax_in_chunks_is_the_argmax_of_the_logits():
 
 def test_keep_freed_memory_takes_effect_on_glibc():
     import platform
-    import movilan
-    took = movilan.keep_freed_memory()
+    import mapping
+    took = mapping.keep_freed_memory()
     assert isinstance(took, bool)
     if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
         assert took
@@ -206,7 +206,7 @@ def test_frozen_encoder_is_left_out_of_the_checkpoint():
 
 def test_split_instances_separates_touching_boxes_at_a_depth_step():
     import numpy as np
-    from movilan import split_instances
+    from mapping import split_instances
     names = ("Cabinet", "Floor", "Wall")
     classes = np.full((40, 60), 1)
     classes[10:30, 10:30] = 0
@@ -229,7 +229,7 @@ def test_split_instances_separates_touching_boxes_at_a_depth_step():
 
 def test_split_instances_parts_coplanar_paints_but_keeps_a_box_across_its_fold():
     import numpy as np
-    from movilan import split_instances
+    from mapping import split_instances
     names = ("Cabinet", "Floor", "Wall")
     classes = np.full((30, 60), 1)
     classes[5:25, 5:55] = 0
@@ -254,7 +254,7 @@ def test_split_instances_parts_coplanar_paints_but_keeps_a_box_across_its_fold()
 
 def test_split_instances_matches_connected_components():
     import numpy as np
-    from movilan import split_instances
+    from mapping import split_instances
     g = np.random.default_rng(0)
     classes = g.integers(0, 3, (30, 35))
     instances, types = split_instances(classes, np.ones((30, 35), np.float32), ("a", "b", "c"), min_pixels=1)
@@ -283,7 +283,7 @@ def test_split_instances_matches_connected_components():
 
 def test_segment_rejects_bad_images():
     import numpy as np
-    from movilan import segment
+    from mapping import segment
     m = tiny_unet()
     with pytest.raises(ValueError, match="uint8"):
         segment(m, np.zeros((20, 20, 3), np.float32), np.ones((20, 20), np.float32))
