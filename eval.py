@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import mapping
 import models
 import movilan
 import planner
@@ -140,14 +141,14 @@ def load_agent(row, parse="language", lang_ckpt=None, graph=None, checkpoints=No
     language = models.load_joint_bert(need["lang.pt"]) if "lang.pt" in need else None
     knowledge = planner.load_graph(need["graph.json"]) if "graph.json" in need else None
     gcn = models.load_gcn(need["gcn.pt"]) if "gcn.pt" in need else None
-    segmenter = movilan.load_segmenter(need["seg.pt"]) if "seg.pt" in need else None
+    segmenter = mapping.load_segmenter(need["seg.pt"]) if "seg.pt" in need else None
     grounding = movilan.load_grounding(need["lingunet.pt"], segmenter=need.get("seg.pt"))
     agent = movilan.MoViLan(language=language, gcn=gcn, segmenter=segmenter, graph=knowledge, grounding=grounding)
     return agent, flags
 
 
 OBSERVATION_KEYS = frozenset({"rgb", "depth", "lastActionSuccess", "errorMessage"})
-"""What every row's agent sees (DESIGN.md: the frame, depth, success and a scrubbed failure reason)."""
+"""What every row's agent sees (docs/DESIGN.md: the frame, depth, success and a scrubbed failure reason)."""
 
 
 def observation_keys(flags):
@@ -499,17 +500,17 @@ def eval_mapping(split="unseen", n=60, seed=0, ckpt=None, figures=None, threads=
     torch.set_num_threads(threads)
     ckpt = Path(ckpt or ROOT / "checkpoints" / "gcn.pt")
     gcn = models.load_gcn(ckpt)
-    cfg = movilan.MappingConfig(size=gcn.cfg.size)
+    cfg = mapping.MappingConfig(size=gcn.cfg.size)
     print(f"mapping: {n} panoramas in the {split} rooms (seed {seed}), GCN {ckpt}", flush=True)
     t0 = time.perf_counter()
-    samples = list(map_samples(MAP_ROOM_SPLITS[split], n, seed, cfg.size, movilan.TARGET_SIZE_GROUPS,
-                               lambda views, target: movilan.project_panorama(views, target, cfg),
+    samples = list(map_samples(MAP_ROOM_SPLITS[split], n, seed, cfg.size, mapping.TARGET_SIZE_GROUPS,
+                               lambda views, target: mapping.project_panorama(views, target, cfg),
                                placements=split == "seen", progress=max(n // 4, 1), keep_views=1 if figures else 0))
     p = np.stack([s["p"] for s in samples])
     observed = p[..., :3].sum(-1) > 0   # a cell with evidence: floor, target or obstacle hits
-    proj = movilan.projection_labels(p)
+    proj = mapping.projection_labels(p)
     with torch.no_grad():
-        logp = torch.cat([gcn(torch.from_numpy(movilan.gcn_features(p[i:i + 32]))) for i in range(0, len(p), 32)])
+        logp = torch.cat([gcn(torch.from_numpy(mapping.gcn_features(p[i:i + 32]))) for i in range(0, len(p), 32)])
     refined = logp.argmax(-1).reshape(p.shape[:3]).numpy()
     out = {**mapping_table(samples, proj, refined, observed, {"rooms": split, "seed": seed, "checkpoint": str(ckpt)}),
            "seconds": round(time.perf_counter() - t0, 1)}
@@ -536,7 +537,7 @@ def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unsee
     def segment(rgb, depth):   # the agent's way: the U-Net's classes, then instances split by depth
         x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
         pred = model.classify(x, exact=exact_head)[0].numpy()
-        return (pred, *movilan.split_instances(pred, depth, classes, rgb=rgb))
+        return (pred, *mapping.split_instances(pred, depth, classes, rgb=rgb))
 
     t0 = time.perf_counter()
     print(f"perception: {n} frames from rooms('{split}') (seed {seed}), {ckpt}", flush=True)
@@ -555,7 +556,7 @@ def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
     def segment(rgb, depth):
         with torch.no_grad():
             pred = model.classify(torch.from_numpy(rgb).permute(2, 0, 1)[None])[0].numpy()
-        return (pred, *movilan.split_instances(pred, depth, classes, rgb=rgb))
+        return (pred, *mapping.split_instances(pred, depth, classes, rgb=rgb))
 
     draw_segmentation_figure(segment, classes, out, seed, n)
 

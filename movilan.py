@@ -23,12 +23,6 @@ from mapping import (UNKNOWN, AlloMap, MappingConfig, ObjectMemory, Pose, change
                      instance_stats, map_window, mark_placed, new_map, paste_window, projection_nav,
                      refine_map, register_collision, remember_objects, update_map)
 from skills import INTERACTIONS, NAVIGATION, Plan, Survey
-# Names other files still import from here (to be imported from mapping / skills directly).
-from mapping import (EVIDENCE_CHANNELS, FLOOR, NAVIGABLE, OBSTACLE, OBSTACLE_HITS, TALL_HITS, TARGET,  # noqa: F401
-                     TARGET_HITS, TARGET_SIZE_GROUPS, ObjectEntry, agent_points, free_cells, free_space,
-                     gcn_features, keep_freed_memory, load_segmenter, pixel_classes, place_distance,
-                     project_panorama, project_view, projection_labels, segment, split_instances)
-from skills import wrong_kind  # noqa: F401
 
 
 # =============================================================================================
