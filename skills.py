@@ -536,7 +536,7 @@ def in_reach(agent, stats, types, mem, name="", at=None, view=None):
     there = destination(mem, name)
     need = cfg.receptacle_pixels if name in ("PutObject", "OpenObject", "CloseObject") else cfg.min_pixels
     for kind in known_rank(types, entries, placed=name != "PickupObject"):
-        fits = [f for f in candidates(agent, mem, stats, kind, name, at, need, there, placed)]
+        fits = list(candidates(agent, mem, stats, kind, name, at, need, there, placed))
         best = max(fits, default=None, key=lambda f: f[0])
         if len(fits) > 1 and name == "PickupObject" and view is not None:
             best = agent.grounded(mem, view, kind, fits) or best
