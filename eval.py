@@ -46,6 +46,7 @@ import mapping
 import models
 import movilan
 import planner
+import skills
 from house import alfred, config, maps, scene as sc, subgoals
 from house import episode as ep
 from house.benchmark import (alfred_benchmark, episode_pairs, expert_behaviours, generated_benchmark, shard_of,
@@ -130,9 +131,11 @@ def missing_checkpoints(rows, spec):
     return lines
 
 
-def load_agent(row, parse="language", lang_ckpt=None, graph=None, checkpoints=None):
-    """The agent of one ablation row, every module from its checkpoint (row_checkpoints).
-    Returns (agent, observe-flags). `graph`: a path, None for the default, False for no graph."""
+def load_agent(row, parse="language", lang_ckpt=None, graph=None, checkpoints=None, rules_off=(), rules_on=(),
+               image_bank=None):
+    """The agent of one ablation row, every module from its checkpoint (row_checkpoints), with the rule
+    groups `rules_off` / `rules_on` (skills.RULE_GROUPS) switched. Returns (agent, observe-flags).
+    `graph`: a path, None for the default, False for no graph."""
     spec = {"parse": parse, "lang_ckpt": lang_ckpt, "graph": graph, "checkpoints": checkpoints}
     missing = missing_checkpoints([row], spec)
     if missing:
@@ -143,8 +146,16 @@ def load_agent(row, parse="language", lang_ckpt=None, graph=None, checkpoints=No
     gcn = models.load_gcn(need["gcn.pt"]) if "gcn.pt" in need else None
     segmenter = mapping.load_segmenter(need["seg.pt"]) if "seg.pt" in need else None
     grounding = movilan.load_grounding(need["lingunet.pt"], segmenter=need.get("seg.pt"))
-    agent = movilan.MoViLan(language=language, gcn=gcn, segmenter=segmenter, graph=knowledge, grounding=grounding)
+    cfg = movilan.AgentConfig(rules_off=frozenset(rules_off), rules_on=frozenset(rules_on))
+    agent = movilan.MoViLan(cfg, language=language, gcn=gcn, segmenter=segmenter, graph=knowledge,
+                            grounding=grounding, image_bank=image_bank)
     return agent, flags
+
+
+def spec_agent(row, spec):
+    """load_agent with the evaluation's `spec` (parse, checkpoints, rule switches)."""
+    keys = ("lang_ckpt", "graph", "checkpoints", "rules_off", "rules_on", "image_bank")
+    return load_agent(row, spec["parse"], **{k: spec[k] for k in keys if spec.get(k) is not None})
 
 
 OBSERVATION_KEYS = frozenset({"rgb", "depth", "lastActionSuccess", "errorMessage"})
@@ -293,7 +304,7 @@ def seen_type(agent, view, event, object_id):
 
 def run_subgoals(pairs, row, spec, log=sys.stdout):
     """Table 2: every evaluable sub-goal of every pair, with the row's agent."""
-    agent, flags = load_agent(row, spec["parse"], spec.get("lang_ckpt"), spec.get("graph"), spec.get("checkpoints"))
+    agent, flags = spec_agent(row, spec)
     records = []
     try:
         for episode, a in pairs:
@@ -323,7 +334,7 @@ def agent_records(pairs, row, spec, figures=None, log=sys.stdout):
     exception inside an episode is logged with its task id and counted as a failure. `spec`: parse,
     lang_ckpt, graph (load_agent's arguments)."""
     parse = spec["parse"]
-    agent, flags = load_agent(row, parse, spec.get("lang_ckpt"), spec.get("graph"), spec.get("checkpoints"))
+    agent, flags = spec_agent(row, spec)
     records, t0 = [], time.perf_counter()
     try:
         for n, (episode, a) in enumerate(pairs):
@@ -387,7 +398,9 @@ def eval_agent(episodes, data, rows, spec, workers=1, shard=None, sample=0, seed
     if shard:
         pairs = shard_of(pairs, shard)
     print(f"{data}: {len(pairs)} (trajectory, annotation) pairs, rows: {', '.join(rows)}, "
-          f"{workers} worker(s), behaviours from the {spec['parse']}", flush=True)
+          f"{workers} worker(s), behaviours from the {spec['parse']}"
+          + "".join(f", rules {k[6:]}: {', '.join(sorted(spec[k]))}" for k in ("rules_off", "rules_on") if spec.get(k)),
+          flush=True)
     t0 = time.perf_counter()
     records = run_rows(pairs, rows, spec, workers, figures)
     subgoal_records = run_subgoals(pairs, rows[0], spec) if subgoals else []
@@ -763,7 +776,13 @@ def build_parser():
                         "instance for 4 unseen expressions (the README's docs/grounding.png)")
     p.add_argument("--image-bank", type=Path, metavar="DIR",
                    help="with --grounding: also score pixel comparison against DIR/<word>/*.png (e.g. the bank "
-                        "`python train.py lingunet` writes to ~/.cache/movilan-pytorch/image_bank)")
+                        "`python train.py lingunet` writes to ~/.cache/movilan-pytorch/image_bank); with "
+                        "--rules-on disambiguation: the agent's pictures for it")
+    p.add_argument("--rules-off", default="", metavar="G[,G]",
+                   help="switch the agent's rule groups off to measure their worth (docs/agent_rules.md): "
+                        + ", ".join(skills.RULE_GROUPS[:-1]))
+    p.add_argument("--rules-on", default="", metavar="G", help="switch on a group that is off by default: disambiguation "
+                   "(the paper's call at run time)")
     p.add_argument("--disambiguation", type=Path, nargs="?", const=DISAMBIGUATION_LIST, metavar="FILE",
                    help="score label comparison on a TSV of word, true type, candidate types "
                         "(default FILE: tests/alternative_names.tsv)")
@@ -845,6 +864,15 @@ def read_args(p):
             args.disambiguation is not None]) > 1:
         p.error("choose one mode: --expert, --slots, --mapping, --perception, --language-only or --disambiguation")
     return args, resume
+
+
+def rule_groups(p, text):
+    """The rule groups named in a --rules-off / --rules-on value (comma-separated), checked."""
+    names = frozenset(g.strip() for g in text.split(",") if g.strip())
+    unknown = sorted(names - set(skills.RULE_GROUPS))
+    if unknown:
+        p.error(f"unknown rule group '{unknown[0]}' (choose from: {', '.join(skills.RULE_GROUPS)})")
+    return names
 
 
 def fail(message):
@@ -951,7 +979,9 @@ def agent_main(p, args) -> dict:
         episodes, data, about = generated_benchmark(args.n or 56, args.split or "test", args.seed)
     about.update(sample=args.sample, paper_description=PAPER_DESCRIPTION)
     spec = {"parse": args.parse, "lang_ckpt": args.lang_ckpt, "graph": False if args.no_graph else args.graph,
-            "max_steps": args.max_steps, "checkpoints": args.checkpoints}
+            "max_steps": args.max_steps, "checkpoints": args.checkpoints, "rules_off": rule_groups(p, args.rules_off),
+            "rules_on": rule_groups(p, args.rules_on), "image_bank": args.image_bank}
+    about.update(rules_off=sorted(spec["rules_off"]), rules_on=sorted(spec["rules_on"]))
     missing = missing_checkpoints(rows, spec)
     if missing:
         raise UsageError(missing[0])

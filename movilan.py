@@ -288,6 +288,19 @@ class AgentConfig:
     """Metres before a door's median depth beyond which its mask keeps pixels (skills.face_mask; ours)."""
     face_pixels: int = 10
     """Pixels a door's face needs, else its whole mask is used (ours)."""
+    rules_off: frozenset = frozenset()
+    """Rule groups (skills.RULE_GROUPS) switched off, to measure what each is worth (docs/agent_rules.md;
+    `eval.py --rules-off`). "segmentation_trust" off sets min_pixels and receptacle_pixels to 1."""
+    rules_on: frozenset = frozenset()
+    """Rule groups that are off unless named here: "disambiguation" (the paper's call at run time)."""
+
+    def __post_init__(self):
+        unknown = sorted((set(self.rules_off) | set(self.rules_on)) - set(skills.RULE_GROUPS))
+        if unknown:
+            raise ValueError(f"AgentConfig: unknown rule group {unknown[0]!r} (known: {', '.join(skills.RULE_GROUPS)})")
+        self.rules_off, self.rules_on = frozenset(self.rules_off), frozenset(self.rules_on)
+        if "segmentation_trust" in self.rules_off:   # every speck of the segmentation is an object
+            self.min_pixels = self.receptacle_pixels = 1
 
 
 class LastAction(NamedTuple):
@@ -367,11 +380,13 @@ class MoViLan:
     'depth', 'lastActionSuccess', 'errorMessage'); the +GTSeg ablation adds 'instances' /
     'instance_types', the +PerfectMap one 'true_map' (the true egocentric window, heading up)."""
 
-    def __init__(self, cfg=None, map_cfg=None, language=None, gcn=None, segmenter=None, graph=None, grounding=None):
+    def __init__(self, cfg=None, map_cfg=None, language=None, gcn=None, segmenter=None, graph=None, grounding=None,
+                 image_bank=None):
         self.cfg = cfg or AgentConfig()
         self.map_cfg = map_cfg or MappingConfig()
         self.language, self.gcn, self.segmenter, self.graph = language, gcn, segmenter, graph
         self.grounding = grounding   # a GroundingModel (load_grounding): picks one of several same-type instances
+        self.image_bank = image_bank   # a folder of reference pictures per word, for disambiguated()
 
     # -- the instruction -------------------------------------------------------------------------
     def start(self, task_desc="", high_descs=(), behaviours=None):
@@ -382,7 +397,7 @@ class MoViLan:
         m = self.map_cfg.map_size
         pose = Pose(0, 0, 0.0, self.cfg.start_horizon)
         return Memory(pose=pose, amap=new_map(self.map_cfg), nav=np.zeros((m, m), np.int8),
-                      behaviours=agree_on_objects(behaviours))
+                      behaviours=agree_on_objects(behaviours) if skills.rule(self, "ranked_types") else behaviours)
 
     def read(self, task_desc, high_descs):
         """Sentences -> behaviours (planner.behaviours_for_annotation: BERT parse, then the rule tree)."""
@@ -502,7 +517,8 @@ class MoViLan:
             return mem
         b, later = mem.behaviours[plan.index], mem.behaviours[plan.index + 1:]
         plan.ops = planner.compose(b)
-        if b.subgoal == "Navigate" and any(interaction_target(x) or x.subgoal == "GotoLocation" for x in later):
+        targeted = skills.rule(self, "targeted_navigation")
+        if targeted and b.subgoal == "Navigate" and any(interaction_target(x) or x.subgoal == "GotoLocation" for x in later):
             plan.ops = []
         if not plan.ops and b.subgoal != "Navigate":
             mem.failed_behaviours.append((plan.index, b.note or "nothing doable in the sentence"))
@@ -511,7 +527,7 @@ class MoViLan:
             plan.hint = tuple(b.objects[0]) if b.objects else ()
             nxt = next((x for x in later if x.subgoal != "GotoLocation"), None)
             target = interaction_target(nxt) if nxt is not None else ()
-            if target and not set(target) & {mem.held}:
+            if targeted and target and not set(target) & {mem.held}:
                 plan.ops = [planner.Op("goto", "", tuple(target) + tuple(plan.ops[0].types))]
         return mem
 
@@ -534,3 +550,25 @@ class MoViLan:
                         instances, 0), {k: kind for k in ids}, [kind], classes=classes)
         skills.note(mem, f"grounding: {len(fits)} {kind}s in reach, the words pick {chosen}")
         return next((f for f in fits if f[1] == chosen), None)
+
+    def disambiguated(self, mem, op, view=None):
+        """The paper's disambiguation (Sec. 5, "Disambiguation"), called when a search found none of the
+        operation's types: the type the agent has seen whose name is most like the argument's words (label
+        comparison, `disambiguate`), else the instance in view most like the image bank's pictures of the
+        words (`disambiguate_by_pixels`, when the agent has a bank and a grounding backbone). None when
+        neither finds one, or the sentence gave no words for the argument."""
+        b = mem.behaviours[mem.plan.index]
+        arg = next((i for i, ranked in enumerate(b.objects) if tuple(ranked) == tuple(op.types)), None)
+        words = (getattr(b, "words", {}) or {}).get({0: "object", 1: "place"}.get(arg), [])
+        phrase = " ".join(words)
+        seen = sorted({o.kind for o in mem.objects.entries} - set(op.types))
+        if not phrase or not seen:
+            return None
+        found = disambiguate(phrase, seen)
+        if found is None and self.image_bank is not None and self.grounding is not None and view is not None:
+            kinds = view["instance_types"]   # {instance id: type}
+            ids = [k for k, t in kinds.items() if t in seen]
+            chosen = disambiguate_by_pixels(self.grounding.backbone, phrase, np.asarray(view["rgb"]),
+                                            np.asarray(view["instances"]), ids, self.image_bank)
+            found = kinds.get(chosen)
+        return found

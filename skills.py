@@ -37,6 +37,19 @@ PLAN_TIERS = ({}, {"optimistic": True}, {"optimistic": True, "escape": 2})
 """free_cells' arguments for A*, tried in turn: the seen floor, then unseen cells too, then the mapped
 obstacles next to the agent too."""
 
+RULE_GROUPS = ("targeted_navigation", "search", "ranked_types", "placed", "slicing", "state_changes",
+               "receptacle_state", "thor_answers", "segmentation_trust", "path_tiers", "disambiguation")
+"""The run-time rules in groups that share one cause (docs/agent_rules.md has each one's reason and its
+worth on dev). AgentConfig.rules_off switches groups off to measure them; "disambiguation" (the paper's
+call at run time) is off unless AgentConfig.rules_on names it."""
+
+
+def rule(agent, group):
+    """Whether the rule group `group` (RULE_GROUPS) is on for this agent."""
+    cfg = agent.cfg
+    return group in cfg.rules_on if group == "disambiguation" else group not in cfg.rules_off
+
+
 # THOR's failure texts (errorMessage, compared in lower case) and what each means to a skill. Read in
 # one place, `failure_kind`; the first matching substring counts.
 IN_GOAL_STATE = "in goal state"       # the open, close or toggle it asked for already holds: done
@@ -188,7 +201,7 @@ def run(agent, mem, view, stats):
         case "look":
             return walk(mem, op)
         case "goto":
-            return go_to(agent, mem, op, stats)
+            return go_to(agent, mem, op, view, stats)
         case "pickup":
             return pick_up(agent, mem, op, view, stats)
         case "put":
@@ -214,11 +227,11 @@ def walk(mem, op):
     return moves[mem.plan.walked - 1], mem
 
 
-def go_to(agent, mem, op, stats):
+def go_to(agent, mem, op, view, stats):
     """Targeted navigation: done once an instance of the types is in view within reach."""
     if in_reach(agent, stats, op.types, mem, "goto") is not None:
         return None, advance(mem)
-    return approach(agent, mem, op.types, stats)
+    return approach(agent, mem, op.types, stats, view=view)
 
 
 def pick_up(agent, mem, op, view, stats):
@@ -228,12 +241,12 @@ def pick_up(agent, mem, op, view, stats):
     types = op.types
     if mem.held and (mem.held in types or mem.held.removesuffix("Sliced") in types):
         return None, advance(mem)
-    if mem.held:   # a hand holds one thing: what it holds (the knife after a slice) goes down first
+    if mem.held and rule(agent, "slicing"):   # a hand holds one thing: the knife after a slice goes down first
         note(mem, f"putting the {mem.held} down to free the hand")
         return None, insert(mem, Op("put", "PutObject", SURFACES))
     types = likely(agent, mem, types)
     cut = next((p for p in reversed(mem.objects.slice_points) if p[0] in types), None)
-    if cut is not None and not op.why:   # the pieces of what it cut lie where it cut: only there
+    if cut is not None and not op.why and rule(agent, "slicing"):   # its pieces lie where it cut: only there
         op = op._replace(why="pieces", place=(cut[1], cut[2], agent.cfg.piece_radius, cut[3]))
         set_op(mem, op)
     types = tuple(t + "Sliced" for t in types if t in mem.objects.sliced) + tuple(types)
@@ -250,7 +263,8 @@ def put(agent, mem, op, view, stats):
 
 def open_receptacle(agent, mem, op, view, stats):
     """Open a receptacle; "open the fridge" once more is done when it stands open already."""
-    if not op.why and any(o[0] in op.types and o[0] in SINGLE_APPLIANCES for o in mem.objects.opened):
+    if (not op.why and rule(agent, "receptacle_state")
+            and any(o[0] in op.types and o[0] in SINGLE_APPLIANCES for o in mem.objects.opened)):
         return None, advance(mem)
     return interact(agent, mem, op, op.types, view, stats)
 
@@ -261,7 +275,7 @@ def close_receptacle(agent, mem, op, view, stats):
     types = op.types
     if op.why == "after put":   # not resolved by a put (skills.after): nothing to close
         return None, advance(mem)
-    if not op.why:
+    if not op.why and rule(agent, "receptacle_state"):
         opened_list = mem.objects.opened
         if not opened_list:
             return None, advance(mem)
@@ -279,7 +293,7 @@ def close_receptacle(agent, mem, op, view, stats):
 
 def slice_object(agent, mem, op, view, stats):
     """Slice with a knife in hand (one is picked up first)."""
-    if mem.held not in KNIVES:
+    if mem.held not in KNIVES and rule(agent, "slicing"):
         note(mem, "slicing needs a knife in hand: picking one up first")
         return None, insert(mem, Op("pickup", "PickupObject", KNIVES))
     return interact(agent, mem, op, op.types, view, stats)
@@ -300,11 +314,12 @@ def interact(agent, mem, op, types, view, stats):
         if hit is not None:
             return hit, mem
     if hit is None:
-        return approach(agent, mem, types, stats, at)
+        return approach(agent, mem, types, stats, at, view)
     mask = view["instances"] == hit.id
-    if op.kind == "put" and hit.type in OPENABLE and not is_open(agent, mem, hit.type, (hit.x, hit.z, hit.y)):
+    doors = rule(agent, "receptacle_state")
+    if doors and op.kind == "put" and hit.type in OPENABLE and not is_open(agent, mem, hit.type, (hit.x, hit.z, hit.y)):
         name = "OpenObject"   # put into a closed receptacle: open it first
-    if name in ("OpenObject", "CloseObject") and hit.type in CLOSED_CONTAINERS:
+    if doors and name in ("OpenObject", "CloseObject") and hit.type in CLOSED_CONTAINERS:
         mask = face_mask(mask, np.asarray(view["depth"]), agent.cfg)
     return Interaction(name, mask, hit.type, hit.x, hit.z, hit.y), mem
 
@@ -321,10 +336,11 @@ def after(agent, mem, success, message):
             if last.name == "PutObject":
                 resolve_after_put(agent, mem, last)
         return mem
-    if failure_kind(message) == IN_GOAL_STATE and last.name in GOAL_STATES:
+    kind = failure_kind(message) if rule(agent, "thor_answers") else ""   # off: every failure is retried
+    if kind == IN_GOAL_STATE and last.name in GOAL_STATES:
         return in_goal_state(agent, mem, last, op)
     note(mem, f"{last.name} on {last.target} failed: {message}")
-    return recover(agent, mem, last, op, message)
+    return recover(agent, mem, last, op, kind, message)
 
 
 GOAL_STATES = {"OpenObject": "open", "CloseObject": "closed", "ToggleObjectOn": "on", "ToggleObjectOff": "off"}
@@ -355,9 +371,9 @@ def record_success(agent, mem, last):
             objects.entries = [o for o in objects.entries if o is not gone]
     elif last.name == "PutObject":
         behaviour = mem.behaviours[mem.plan.index]
-        if behaviour.subgoal in STATE_CHANGES:   # the thing is taken out again where it went in
+        if behaviour.subgoal in STATE_CHANGES and rule(agent, "state_changes"):   # taken out where it went in
             mem.plan.ops = [stowed_at(o, last, agent.cfg) for o in mem.plan.ops]
-        if behaviour.subgoal == "PutObject" and mem.held:
+        if behaviour.subgoal == "PutObject" and mem.held and rule(agent, "placed"):
             objects.placing = (mem.held, *at)   # marked where the next frame shows it (mark_placed)
         mem.held = ""
     elif last.name == "SliceObject":
@@ -384,7 +400,8 @@ def resolve_after_put(agent, mem, last):
     """The close after a successful put (planner.AFTER_PUT): close what it went into when that stands
     open (a fridge or a microwave always does), else drop the step."""
     kind = last.target
-    needs = kind in SINGLE_APPLIANCES or kind in OPENABLE and is_open(agent, mem, kind, (last.x, last.z, last.y))
+    needs = rule(agent, "receptacle_state") and (
+        kind in SINGLE_APPLIANCES or kind in OPENABLE and is_open(agent, mem, kind, (last.x, last.z, last.y)))
     op = current_op(mem)
     if op is not None and op.why == "after put":
         mem.plan.ops = mem.plan.ops[:mem.plan.at] + mem.plan.ops[mem.plan.at + 1:]
@@ -392,11 +409,11 @@ def resolve_after_put(agent, mem, last):
         insert(mem, Op("close", "CloseObject", (kind,)))
 
 
-def recover(agent, mem, last, op, message):
-    """A failed interaction whose goal state does not hold already: a closed receptacle is opened; a
-    wrong type is ruled out there and the next ranked type tried; otherwise retried from elsewhere, and
-    given up after cfg.max_retries."""
-    kind, name = failure_kind(message), last.name
+def recover(agent, mem, last, op, kind, message):
+    """A failed interaction whose goal state does not hold already (`kind`: what THOR_FAILURES says the
+    message means): a closed receptacle is opened; a wrong type is ruled out there and the next ranked
+    type tried; otherwise retried from elsewhere, and given up after cfg.max_retries."""
+    name = last.name
     where = (last.target, last.x, last.z, last.y)
     objects = mem.objects
     if name == "PutObject" and kind == CLOSED:   # taken for one opened beside it: open it now
@@ -484,7 +501,7 @@ def likely(agent, mem, types):
     b = mem.behaviours[mem.plan.index]
     close = getattr(b, "close", ())
     arg = next((i for i, ranked in enumerate(b.objects) if tuple(ranked) == tuple(types)), None)
-    if (mem.plan.wide or arg is None or arg >= len(close)
+    if (mem.plan.wide or arg is None or arg >= len(close) or not rule(agent, "ranked_types")
             or mem.steps - mem.plan.behaviour_start >= agent.cfg.narrow_steps):
         return types
     return tuple(types[:close[arg]])
@@ -508,13 +525,13 @@ def widen(mem, likely_types, ranked):
     return None, mem
 
 
-def destination(mem, name):
+def destination(agent, mem, name):
     """(x, z) of the remembered receptacles the pickup's object is to be put into by the next put
     (its best-ranked known type): an object already lying there is not the one to fetch (a pick-two
     task's first object, or one that was there from the start), until the search fails (plan.wide).
     A heat, cool or clean before that put changes the object: a pot on the stove that goes back there
     cooled is the one to fetch."""
-    if name != "PickupObject" or mem.plan.wide:
+    if name != "PickupObject" or mem.plan.wide or not rule(agent, "placed"):
         return []
     later = next((b for b in mem.behaviours[mem.plan.index + 1:]
                   if b.subgoal in ("PutObject", "PickupObject") + STATE_CHANGES), None)
@@ -533,7 +550,7 @@ def in_reach(agent, stats, types, mem, name="", at=None, view=None):
         return None
     cfg, entries = agent.cfg, mem.objects.entries
     placed = [(o.kind, o.x, o.z) for o in entries if o.placed]
-    there = destination(mem, name)
+    there = destination(agent, mem, name)
     need = cfg.receptacle_pixels if name in ("PutObject", "OpenObject", "CloseObject") else cfg.min_pixels
     for kind in known_rank(types, entries, placed=name != "PickupObject"):
         fits = list(candidates(agent, mem, stats, kind, name, at, need, there, placed))
@@ -542,7 +559,7 @@ def in_reach(agent, stats, types, mem, name="", at=None, view=None):
             best = agent.grounded(mem, view, kind, fits) or best
         if best is not None:
             return Seen(kind, *best[1:])
-    if name == "PickupObject" and at is not None:
+    if name == "PickupObject" and at is not None and rule(agent, "slicing"):
         return piece(agent, mem, stats, types, at)
     return None
 
@@ -627,7 +644,7 @@ def where_put(agent, mem, types, at):
 
 
 # --- go to / search ---------------------------------------------------------------------------
-def approach(agent, mem, types, stats, at=None):
+def approach(agent, mem, types, stats, at=None, view=None):
     """One action towards a pose from which an instance of `types` is in view within reach: follow
     the current path, or plan one with A* to the goals around the remembered instances (4 sides of
     each, nearest first), or search (panorama, unexplored places, closed containers)."""
@@ -635,7 +652,7 @@ def approach(agent, mem, types, stats, at=None):
     cells = free_cells(mem.nav, mem.amap, mem.pose)
     state = ((mem.pose.x_cell, mem.pose.z_cell), int(mem.pose.heading) % 360)
     if plan.path:
-        return follow_path(agent, mem, types, stats, at, cells, state)
+        return follow_path(agent, mem, types, stats, at, cells, state, view)
     op = current_op(mem)
     entries = approach_entries(agent, mem, op, types, at)
     goals = goal_poses(agent, mem, entries, cells)
@@ -644,27 +661,27 @@ def approach(agent, mem, types, stats, at=None):
         if action is not None:
             return action, mem
         plan.tried.add((state, goals[state].key))
-        return approach(agent, mem, types, stats, at)
+        return approach(agent, mem, types, stats, at, view)
     path, goals = plan_path(agent, mem, entries, cells, state, goals)
     if path:
         plan.path = path[1:]
         return path[0], mem
     for g in goals:
         plan.tried.add((g, goals[g].key))
-    return search(agent, mem, known_rank(types, mem.objects.entries, placed=op.kind != "pickup"), cells, state)
+    return search(agent, mem, known_rank(types, mem.objects.entries, placed=op.kind != "pickup"), cells, state, view)
 
 
-def follow_path(agent, mem, types, stats, at, cells, state):
+def follow_path(agent, mem, types, stats, at, cells, state, view):
     """The path's next action; a MoveAhead into a cell no longer free on the map it was planned over
     drops the path and plans again."""
     plan = mem.plan
     action = plan.path.pop(0)
-    if action == "MoveAhead":
+    if action == "MoveAhead" and rule(agent, "path_tiers"):
         di, dk = planner.HEADING_STEP[state[1]]
         pool = free_cells(mem.nav, mem.amap, mem.pose, **PLAN_TIERS[plan.path_tier]) if plan.path_tier else cells
         if (state[0][0] + di, state[0][1] + dk) not in pool:
             plan.path = []
-            return approach(agent, mem, types, stats, at)
+            return approach(agent, mem, types, stats, at, view)
     return action, mem
 
 
@@ -674,7 +691,7 @@ def approach_entries(agent, mem, op, types, at):
     a stowed thing or a piece not seen yet: where it should be."""
     cfg, pick = agent.cfg, op.kind == "pickup"
     types = known_rank(types, mem.objects.entries, placed=not pick)   # as in_reach
-    there = destination(mem, "PickupObject" if pick else "")
+    there = destination(agent, mem, "PickupObject" if pick else "")
     entries = [o for o in mem.objects.entries if o.kind in types and not (pick and o.placed)
                and (at is None or place_distance(at, o.x, o.z, o.y) < (at[2] if len(at) > 2 else cfg.place_radius))
                and not set_aside(agent, mem, there, o.kind, o.x, o.z, o.y)]
@@ -703,7 +720,7 @@ def plan_path(agent, mem, entries, cells, state, goals):
     path, plan.path_tier = (planner.astar(cells, state, set(goals)) if goals else None), 0
     pool = cells
     for tier in (1, 2):
-        if path or not entries:
+        if path or not entries or not rule(agent, "path_tiers"):
             break
         if tier == 2 and any((state[0][0] + di, state[0][1] + dk) in pool for di, dk in planner.HEADING_STEP.values()):
             break   # a free cell beside it: not boxed in
@@ -777,7 +794,8 @@ def survey(agent, mem, types=()):
     horizon 0, since a view 30 degrees down never shows what stands above the camera."""
     cfg, s = agent.cfg, mem.survey
     here = xz(agent, mem.pose)
-    for done, horizon in ((s.panoramas, cfg.start_horizon), (s.level_panoramas, 0.0)):
+    levels = ((s.panoramas, cfg.start_horizon), (s.level_panoramas, 0.0))
+    for done, horizon in levels if rule(agent, "search") else levels[:1]:
         if all(math.hypot(here[0] - px, here[1] - pz) > cfg.panorama_spacing for px, pz in done):
             action = look_to(mem, horizon)
             if action is None:
@@ -798,9 +816,10 @@ def open_to_search(mem, types, containers, here):
     return None, mem
 
 
-def search(agent, mem, types, cells, state):
+def search(agent, mem, types, cells, state, view=None):
     """Nothing to plan to: a panorama here, then the nearest unexplored free place, then the closed
-    containers (opened in turn); nothing left: give the operation up."""
+    containers (opened in turn), then (when it is on) the paper's disambiguation; nothing left: give the
+    operation up."""
     here, op = xz(agent, mem.pose), current_op(mem)
     if op.why == "search":
         note(mem, f"the {types[0]} to open is out of reach: going on")
@@ -811,6 +830,8 @@ def search(agent, mem, types, cells, state):
     containers = [o for o in mem.objects.entries if o.kind in CLOSED_CONTAINERS
                   and not any(same_opened(agent.cfg, w, o.kind, (o.x, o.z, o.y)) for w in mem.plan.searched)
                   and not is_open(agent, mem, o.kind, (o.x, o.z, o.y))]
+    if not rule(agent, "search"):
+        containers = []
     hinted = [o for o in containers if o.kind in mem.plan.hint]
     if hinted and op.kind != "goto":   # the place the instruction named, opened first
         return open_to_search(mem, types, hinted, here)
@@ -825,8 +846,13 @@ def search(agent, mem, types, cells, state):
         note(mem, f"no {types} found: going on")
         return None, advance(mem)
     if not mem.plan.wide and op.kind == "pickup" and (
-            likely(agent, mem, op.types) != tuple(op.types) or destination(mem, "PickupObject")):
+            likely(agent, mem, op.types) != tuple(op.types) or destination(agent, mem, "PickupObject")):
         return widen(mem, types, op.types)   # the likelier types are nowhere: the lower-ranked ones now count
+    other = agent.disambiguated(mem, op, view) if rule(agent, "disambiguation") and op.why != "disambiguated" else None
+    if other is not None:   # the words name a type the agent has seen by another name
+        note(mem, f"no {types} found: the words mean the {other} (disambiguation)")
+        mem.plan.tried, mem.plan.wide = set(), False
+        return None, set_op(mem, op._replace(types=(other,), why="disambiguated"))
     return None, give_up(mem, f"no {types} found")
 
 

@@ -176,11 +176,11 @@ def test_a_thing_in_its_destination_is_fetched_when_a_heat_cool_or_clean_comes_f
     pick = Behaviour("PickupObject", "manip_1", (("Pot",),))
     put = Behaviour("PutObject", "manip_1", (("Pot",), ("StoveBurner",)))
     cool = Behaviour("CoolObject", "manip_2", (("Pot",), ("Fridge",)))
-    _, memory = running([pick, put])
+    agent, memory = running([pick, put])
     memory.objects.entries = [ObjectEntry("StoveBurner", 1.0, 1.0, 0.9, key=1)]
-    assert skills.destination(memory, "PickupObject") == [(1.0, 1.0)]   # pick and place: not from where it goes
+    assert skills.destination(agent, memory, "PickupObject") == [(1.0, 1.0)]   # pick and place: not from there
     memory.behaviours = [pick, cool, put]
-    assert skills.destination(memory, "PickupObject") == []             # a cool first: the pot on the stove
+    assert skills.destination(agent, memory, "PickupObject") == []             # a cool first: the pot on the stove
 
 
 def test_a_pickup_looks_for_the_likely_types_first():
