@@ -31,7 +31,6 @@ The models and the agent run here; house/scoring.py, house/pictures.py and house
 print what they give, house/replay.py replays the expert and house/benchmark.py makes the episodes.
 """
 import argparse
-import json
 import multiprocessing as mp
 import os
 import signal
@@ -62,9 +61,9 @@ from house.reports import (PAPER_DESCRIPTION, print_agent_report, print_colour_l
                            print_mapping_report, print_perception_report, print_pixel_comparison_report,
                            print_slot_report)
 from house.samples import JitterConfig, map_samples
-from house.scoring import (agent_results, annotation_scores, disambiguation_scores, eval_colour_lookup,
-                           grounding_scores, language_metrics, mapping_table, pixel_comparison_scores,
-                           segmentation_scores, slot_data_overlap)
+from house.scoring import (agent_results, annotation_scores, compare_results, disambiguation_scores,
+                           eval_colour_lookup, grounding_scores, language_metrics, mapping_table, merge_results,
+                           pixel_comparison_scores, segmentation_scores, slot_data_overlap, successes)
 
 ROOT = Path(__file__).resolve().parent
 CHECKPOINTS = ROOT / "checkpoints"
@@ -409,33 +408,6 @@ def eval_agent(episodes, data, rows, spec, workers=1, shard=None, sample=0, seed
     return result
 
 
-def merge_results(paths):
-    """One result from shard results: every figure recomputed from the records."""
-    parts = [json.loads(Path(p).read_text()) for p in paths]
-    rows = parts[0]["rows"]
-    records = [r for p in parts for r in p["records"]]
-    subs = [r for p in parts for r in p.get("subgoal_records", [])]
-    return agent_results(records, rows, parts[0]["data"], sum(p["seconds"] for p in parts), subs, planner.SUBGOALS)
-
-
-def compare_results(a: dict, b: dict) -> list[str]:
-    """One line per (row, task id, annotation) record whose outcome or step count differs between two
-    agent results, or which only one of them holds."""
-    def index(m):
-        return {(r["row"], r["task_id"], r.get("annotation", 0)): r for r in m.get("records", [])}
-    left, right = index(a), index(b)
-    lines = []
-    for key in sorted(left.keys() | right.keys()):
-        x, y = left.get(key), right.get(key)
-        if x is None or y is None:
-            lines.append(f"{key[0]} {key[1]}#{key[2]}: only in {'the second' if x is None else 'the first'}")
-        elif (x["success"], x["agent_steps"]) != (y["success"], y["agent_steps"]):
-            lines.append(f"{key[0]} {key[1]}#{key[2]}: {'success' if x['success'] else 'failure'} in "
-                         f"{x['agent_steps']} steps -> {'success' if y['success'] else 'failure'} in "
-                         f"{y['agent_steps']} steps")
-    return lines
-
-
 def one_instruction(scene_name, instruction, seed=0, gif=None, lang_ckpt=None, graph=None, max_steps=300,
                     checkpoints=None):
     """Run the agent on one instruction in one room from a random start: prints the parse, the
@@ -775,14 +747,11 @@ def build_parser():
                    help="with --perception / --grounding: also draw frame | LingUNet heat map | chosen "
                         "instance for 4 unseen expressions (the README's docs/grounding.png)")
     p.add_argument("--image-bank", type=Path, metavar="DIR",
-                   help="with --grounding: also score pixel comparison against DIR/<word>/*.png (e.g. the bank "
-                        "`python train.py lingunet` writes to ~/.cache/movilan-pytorch/image_bank); with "
-                        "--rules-on disambiguation: the agent's pictures for it")
-    p.add_argument("--rules-off", default="", metavar="G[,G]",
-                   help="switch the agent's rule groups off to measure their worth (docs/agent_rules.md): "
-                        + ", ".join(skills.RULE_GROUPS[:-1]))
-    p.add_argument("--rules-on", default="", metavar="G", help="switch on a group that is off by default: disambiguation "
-                   "(the paper's call at run time)")
+                   help="pixel comparison's pictures DIR/<word>/*.png (`python train.py lingunet` writes them to "
+                        "~/.cache/movilan-pytorch/image_bank): scored with --grounding, used by --rules-on disambiguation")
+    p.add_argument("--rules-off", default="", metavar="G[,G]", help="switch the agent's rule groups off (their worth: "
+                   "docs/agent_rules.md): " + ", ".join(skills.RULE_GROUPS[:-1]))
+    p.add_argument("--rules-on", default="", metavar="G", help="disambiguation: the paper's call at run time (off by default)")
     p.add_argument("--disambiguation", type=Path, nargs="?", const=DISAMBIGUATION_LIST, metavar="FILE",
                    help="score label comparison on a TSV of word, true type, candidate types "
                         "(default FILE: tests/alternative_names.tsv)")
@@ -869,9 +838,8 @@ def read_args(p):
 def rule_groups(p, text):
     """The rule groups named in a --rules-off / --rules-on value (comma-separated), checked."""
     names = frozenset(g.strip() for g in text.split(",") if g.strip())
-    unknown = sorted(names - set(skills.RULE_GROUPS))
-    if unknown:
-        p.error(f"unknown rule group '{unknown[0]}' (choose from: {', '.join(skills.RULE_GROUPS)})")
+    for name in sorted(names - set(skills.RULE_GROUPS))[:1]:
+        p.error(f"unknown rule group '{name}' (choose from: {', '.join(skills.RULE_GROUPS)})")
     return names
 
 
@@ -882,9 +850,12 @@ def fail(message):
 
 
 def compare_main(args) -> int:
-    differ = compare_results(*(read_json(path, "--compare") for path in args.compare))
+    results = [read_json(path, "--compare") for path in args.compare]
+    differ = compare_results(*results)
     for line in differ:
         print(line)
+    for path, result in zip(args.compare, results):
+        print(f"{path}: {successes(result)}")
     print(f"{len(differ)} records differ between {args.compare[0]} and {args.compare[1]}")
     return 1 if differ else 0
 
@@ -968,20 +939,19 @@ def agent_main(p, args) -> dict:
     if args.merge:
         if not args.out:
             p.error("--merge needs --out all.json")
-        return merge_results(args.merge)
+        return merge_results(args.merge, planner.SUBGOALS)
     rows = [r.strip() for r in args.rows.split(",")] if args.rows else list(DEFAULT_ROWS)
-    for r in rows:
-        if r not in ROWS:
-            p.error(f"--rows: unknown row '{r}' (choose from: {', '.join(ROWS)})")
+    for r in [r for r in rows if r not in ROWS][:1]:
+        p.error(f"--rows: unknown row '{r}' (choose from: {', '.join(ROWS)})")
     if args.episodes is not None:
         episodes, data, about = alfred_benchmark(args.episodes, args.rooms, args.seed)
     else:
         episodes, data, about = generated_benchmark(args.n or 56, args.split or "test", args.seed)
-    about.update(sample=args.sample, paper_description=PAPER_DESCRIPTION)
     spec = {"parse": args.parse, "lang_ckpt": args.lang_ckpt, "graph": False if args.no_graph else args.graph,
             "max_steps": args.max_steps, "checkpoints": args.checkpoints, "rules_off": rule_groups(p, args.rules_off),
             "rules_on": rule_groups(p, args.rules_on), "image_bank": args.image_bank}
-    about.update(rules_off=sorted(spec["rules_off"]), rules_on=sorted(spec["rules_on"]))
+    about.update(sample=args.sample, paper_description=PAPER_DESCRIPTION, rules_off=sorted(spec["rules_off"]),
+                 rules_on=sorted(spec["rules_on"]))
     missing = missing_checkpoints(rows, spec)
     if missing:
         raise UsageError(missing[0])

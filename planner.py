@@ -21,10 +21,8 @@
    open the microwave, put, close, toggle on, toggle off, open, pick up, close.
 """
 import heapq
-import importlib.util
 import json
 import math
-import re
 from collections import deque
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -32,6 +30,10 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+
+from tokenizer import (ALL_VERBS, CARRY_VERBS, DETERMINERS, FROM_WORDS, LINKS, LOOK_DOWN, LOOK_UP, LOOK_VERBS, NO_THING,
+                       NUMBERS, OPEN_VERBS, PART_OF_PLACE, PART_WORDS, PUT_RELATIONS, THING_PARTS, VAGUE, VERB_OF, VERBS,
+                       metadata_types, normalise, singular, split_camel)
 
 HEADING_STEP = {0: (0, 1), 90: (1, 0), 180: (0, -1), 270: (-1, 0)}  # one MoveAhead in cells (di, dk)
 HORIZONS = (-30, -15, 0, 15, 30, 45, 60)  # THOR camera horizons (positive looks down), 15 degree steps
@@ -169,47 +171,12 @@ class Behaviour:
 
 
 # --- words ----------------------------------------------------------------------------------
-def normalise(sentence):
-    """Lowercase and split punctuation off ALFRED's words ("Counter." -> "counter", "bowl," -> "bowl"):
-    the MoViLan training sentences carry neither. Digits and in-word apostrophes stay."""
-    words = re.sub(r"[^\w\s']", " ", sentence.lower()).split()
-    return " ".join(w.strip("'") for w in words if w.strip("'"))
-
-
-_SINGULAR = {"knives": "knife", "shelves": "shelf", "loaves": "loaf", "leaves": "leaf", "halves": "half",
-             "glasses": "glass", "boxes": "box", "dishes": "dish", "matches": "match", "brushes": "brush",
-             "potatoes": "potato", "tomatoes": "tomato", "watches": "watch", "benches": "bench"}
-
-
-def singular(word):
-    """A plain English singular ("knives" -> "knife", "apples" -> "apple"; "glass" stays)."""
-    if word in _SINGULAR:
-        return _SINGULAR[word]
-    if len(word) > 4 and word.endswith("ies"):
-        return word[:-3] + "y"
-    if len(word) > 3 and word.endswith("s") and not word.endswith(("ss", "us", "is")):
-        return word[:-1]
-    return word
-
-
-def split_camel(name):
-    """"ButterKnife" -> ["butter", "knife"], "TVStand" -> ["tv", "stand"], "CD" -> ["cd"]."""
-    return [w.lower() for w in re.findall(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+|[A-Z]+|\d+", name)]
-
-
 def house_types(graph=None):
     """The object types of the house: from the graph JSON when given, else from the procthor package's
     metadata of the 120 iTHOR rooms (read once)."""
     if graph and graph.get("types"):
         return list(graph["types"])
-    return list(_metadata_types())
-
-
-@lru_cache(maxsize=1)
-def _metadata_types():
-    root = Path(importlib.util.find_spec("procthor").submodule_search_locations[0])
-    data = json.loads((root / "databases" / "ai2thor-object-metadata.json").read_text())
-    return tuple(sorted({o["objectType"] for kind in data.values() for room in kind for o in room}))
+    return list(metadata_types())
 
 
 # Names annotators use for a type beyond its own words (type_words already gives "apple", "butter
@@ -247,8 +214,6 @@ NAMES = {
     "dish": ("Plate", "Bowl"), "holder": ("HandTowelHolder", "ToiletPaperHanger"), "hanger": ("ToiletPaperHanger",),
     "tap": ("Faucet",),
 }
-PART_WORDS = {"slice", "piece", "half", "wedge", "chunk", "loaf", "set", "bunch", "head", "bit", "part",
-              "portion", "quarter"}
 
 
 def type_words(types):
@@ -289,14 +254,6 @@ def label_scores(phrase, types):
     (models.label_similarity: MiniLM embeddings of "the <phrase> in the room" and of the type's words)."""
     import models
     return dict(zip(types, models.label_similarity([phrase], list(types))[0].tolist()))
-
-
-THING_PARTS = {"door", "doors", "handle", "lid", "tank", "knob", "button", "drain", "panel", "front", "inside"}
-"""Parts of a thing that stand for it ("the fridge door" -> the fridge); alone ("open the door") they name
-nothing and the context says which thing."""
-NO_THING = {"right", "left", "back", "room", "way", "wall", "side", "end", "corner", "middle", "center", "centre",
-            "area", "spot", "direction", "place", "location", "other", "opposite"}
-"""Words the slot model may tag as an object that name no thing of the house ("walk to the right")."""
 
 
 def split_compound(word, known):
@@ -373,32 +330,6 @@ def name_candidates(words, role="object", graph=None, k=6, room=None, cfg=None):
 
 
 # --- the rule tree (the paper's figure: navigation stack, manipulation stack) ---------------
-NAV_VERBS = {"go", "walk", "move", "head", "turn", "face", "step", "proceed", "continue", "come", "travel",
-             "approach", "hang", "make", "veer", "cross", "run", "navigate", "back", "carry", "bring", "follow",
-             "stand", "circle", "pivot", "rotate", "spin", "keep", "exit", "enter", "stop", "wait"}
-CARRY_VERBS = {"carry", "bring", "take", "move", "transport", "hold"}
-VERBS = {
-    "PickupObject": {"pick", "take", "grab", "get", "remove", "lift", "retrieve", "collect", "hold", "obtain",
-                     "fetch", "pull", "snatch", "pickup"},
-    "PutObject": {"put", "place", "set", "drop", "leave", "insert", "deposit", "lay", "rest", "throw", "toss",
-                  "position", "dump", "stick", "store", "return", "replace", "sit", "stack", "move"},
-    "HeatObject": {"heat", "cook", "warm", "microwave", "bake", "reheat", "nuke", "boil", "heats", "heating"},
-    "CoolObject": {"cool", "chill", "refrigerate", "freeze", "cools", "chilling", "cooling"},
-    "CleanObject": {"wash", "rinse", "clean", "scrub", "soak", "cleans", "washing", "rinsing", "wet"},
-    "SliceObject": {"slice", "cut", "chop", "dice", "carve", "halve", "slicing", "cutting"},
-    "ToggleObject": {"switch", "toggle", "activate", "power", "light", "illuminate", "deactivate"},
-}
-OPEN_VERBS = {"open", "close", "shut"}
-LOOK_VERBS = {"look", "gaze", "glance", "tilt", "peer"}
-LOOK_UP, LOOK_DOWN = {"up", "upward", "upwards"}, {"down", "downward", "downwards"}
-VERB_OF = {w: s for s, ws in VERBS.items() for w in ws}
-ALL_VERBS = set(VERB_OF) | NAV_VERBS | OPEN_VERBS | LOOK_VERBS
-PUT_RELATIONS = {"in", "on", "into", "onto", "inside", "atop", "upon", "within", "under", "beside", "next"}
-FROM_WORDS = {"from", "off", "out"}
-NUMBERS = {"a": 1, "an": 1, "one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "seven": 7,
-           "eight": 8, "nine": 9, "ten": 10, "couple": 2, "few": 3, "several": 4, "once": 1, "twice": 2}
-VAGUE = {"few", "several", "couple", "bit", "little", "slightly", "some", "forward", "ahead", "straight",
-         "further", "farther", "onward", "across"}
 MANIPULATIONS = ("PickupObject", "PutObject", "ToggleObject", "HeatObject", "CoolObject", "CleanObject",
                  "SliceObject")
 CONTAINER_OF = {"HeatObject": ("Microwave",), "CoolObject": ("Fridge",), "CleanObject": ("SinkBasin",),
@@ -450,9 +381,6 @@ def keyword_spans(words, graph=None):
     return spans
 
 
-LINKS = {"and", "then", "to", "please", "now", "also"}  # words before a verb that starts a new action
-
-
 def is_verb(words, slots, j):
     """Whether words[j] starts an action: a verb of the lexicon that the slot model labels as an action,
     or that opens the sentence or follows "and" / "then" / "to"."""
@@ -466,9 +394,6 @@ def is_verb(words, slots, j):
         return False  # "the apple slice", "a slice of bread": a noun
     return (slots[j] in ("action_navi", "action_n_navi") or j == 0
             or words[j - 1] in LINKS | {"next", "finally", "first"})
-
-
-DETERMINERS = {"the", "a", "an", "your", "its", "my", "his", "her", "their", "top", "this", "that", "which"}
 
 
 def clauses(words, slots):
@@ -626,10 +551,6 @@ def _add(into, scores, weight, only=None):
 
 def _candidates(span, role, graph, cfg, room=None):
     return dict(name_candidates(span[3], role, graph, cfg.top, room, cfg)) if span else {}
-
-
-PART_OF_PLACE = {"shelf", "rack", "top", "edge", "side", "corner", "middle", "center", "centre", "surface", "seat",
-                 "cushion", "part", "area", "end", "spot", "front", "back", "bottom", "level", "compartment"}
 
 
 def _whole(span, spans, words):
@@ -1045,7 +966,6 @@ def compose(b):
 # --- python planner.py "sentence" ------------------------------------------------------------
 def main(argv=None):
     import argparse
-    import sys
     root = Path(__file__).resolve().parent
     p = argparse.ArgumentParser(description="Parse instructions with the language module and print the "
                                             "word / slot table, the intent and the planner's behaviours.")
@@ -1057,9 +977,7 @@ def main(argv=None):
                    help="knowledge graph of `python train.py graph` (default: %(default)s; hand names only if absent)")
     args = p.parse_args(argv)
     if not args.lang_ckpt.exists():
-        print(f"planner.py: --lang-ckpt {args.lang_ckpt} does not exist; make it with "
-              "`python train.py lang --slot-data DATA/movilan_slots`", file=sys.stderr)
-        return 2
+        p.error(f"--lang-ckpt {args.lang_ckpt} does not exist; make it with `python train.py lang`")
     import models
     model, tokenizer = models.load_joint_bert(args.lang_ckpt)
     graph = load_graph(args.graph) if args.graph.exists() else None

@@ -4,6 +4,7 @@ segmentation, the colour-lookup baseline, grounding, pixel and label comparison,
 recall / precision / IoU, and the language module's per-sentence scores. The models are run by eval.py and come in as functions
 (`segment`, `choose`, `disambiguate`, ...): nothing here imports them."""
 import collections
+import json
 import time
 from pathlib import Path
 
@@ -444,3 +445,39 @@ def slot_data_overlap(trajs: list[dict], slot_dir: Path, read_split) -> dict:
     shared = [w for w in sentences if w in trained]
     return {"slot_data": str(slot_dir), "sentences": len(sentences), "in_slot_data": len(shared),
             "distinct_in_slot_data_8_words": len({w for w in shared if len(w) >= 8})}
+
+
+def merge_results(paths, subgoal_kinds):
+    """One result from shard results: every figure recomputed from the records."""
+    parts = [json.loads(Path(p).read_text()) for p in paths]
+    rows = parts[0]["rows"]
+    records = [r for p in parts for r in p["records"]]
+    subs = [r for p in parts for r in p.get("subgoal_records", [])]
+    return agent_results(records, rows, parts[0]["data"], sum(p["seconds"] for p in parts), subs, subgoal_kinds)
+
+
+def compare_results(a: dict, b: dict) -> list[str]:
+    """One line per (row, task id, annotation) record whose outcome or step count differs between two
+    agent results, or which only one of them holds."""
+    def index(m):
+        return {(r["row"], r["task_id"], r.get("annotation", 0)): r for r in m.get("records", [])}
+    left, right = index(a), index(b)
+    lines = []
+    for key in sorted(left.keys() | right.keys()):
+        x, y = left.get(key), right.get(key)
+        if x is None or y is None:
+            lines.append(f"{key[0]} {key[1]}#{key[2]}: only in {'the second' if x is None else 'the first'}")
+        elif (x["success"], x["agent_steps"]) != (y["success"], y["agent_steps"]):
+            lines.append(f"{key[0]} {key[1]}#{key[2]}: {'success' if x['success'] else 'failure'} in "
+                         f"{x['agent_steps']} steps -> {'success' if y['success'] else 'failure'} in "
+                         f"{y['agent_steps']} steps")
+    return lines
+
+
+def successes(result: dict) -> str:
+    """Successes per row of an agent result, from its records ("MoViLan 31/56")."""
+    counts = collections.defaultdict(lambda: [0, 0])
+    for r in result.get("records", []):
+        counts[r["row"]][0] += bool(r["success"])
+        counts[r["row"]][1] += 1
+    return ", ".join(f"{row} {won}/{total}" for row, (won, total) in counts.items())

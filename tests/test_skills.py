@@ -1,6 +1,8 @@
 """The agent's rules through its public records: planner.compose's table, skills.py's skills and
 recoveries on a Memory (movilan.Memory, skills.Plan, mapping.ObjectMemory) and a fake observation, and
 the helpers they use (face_mask, same_opened, failure_kind, agree_on_objects, interaction_target)."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -284,3 +286,75 @@ def test_the_rules_page_names_functions_and_tests_that_exist():
     for name in set(re.findall(r"`(\w+)`", page)) & {"min_pixels", "receptacle_pixels", "search_steps",
                                                       "narrow_steps", "max_retries"}:
         assert hasattr(movilan.AgentConfig, name), name
+
+
+# --- the rule groups' switches (AgentConfig.rules_off / rules_on) ----------------------------
+def off(groups, behaviours, graph=None):
+    """`running` with the rule groups `groups` switched off."""
+    agent = movilan.MoViLan(movilan.AgentConfig(rules_off=frozenset(groups)), graph=graph)
+    memory = agent.next_behaviour(agent.start(behaviours=behaviours))
+    memory.survey.surveyed = True
+    return agent, memory
+
+
+def test_an_unknown_rule_group_is_refused_by_name():
+    with pytest.raises(ValueError, match="'paths'"):
+        movilan.AgentConfig(rules_off={"paths"})
+    assert movilan.AgentConfig(rules_off={"segmentation_trust"}).min_pixels == 1   # every speck counts
+    assert skills.rule(movilan.MoViLan(), "search") and not skills.rule(movilan.MoViLan(), "disambiguation")
+
+
+def test_without_targeted_navigation_a_goto_walks_to_its_own_place():
+    goto = Behaviour("GotoLocation", "targeted_nav", (("CounterTop",),))
+    _, memory = off({"targeted_navigation"}, [goto, Behaviour("PickupObject", "manip_1", (("Apple",),))])
+    assert steps(memory.plan.ops) == [("goto", "", ("CounterTop",), "")]
+
+
+def test_without_thor_answers_a_goal_state_failure_is_retried():
+    b = Behaviour("ToggleObject", "manip_1", (("DeskLamp",),), toggle="on")
+    agent, memory = off({"thor_answers"}, [b])
+    memory.last = movilan.LastAction("ToggleObjectOn", "DeskLamp", 1.0, 1.0, 0.3)
+    after, _, _ = agent.perceive(fake_view(success=False, message="can't toggle object on if it's already on!"), memory)
+    assert after.plan.at == 0 and after.plan.retries == 1
+
+
+def test_without_slicing_rules_a_full_hand_and_no_knife_are_left_to_thor():
+    agent, memory = off({"slicing"}, [Behaviour("SliceObject", "manip_2", (("Apple",), ("Knife",)))])
+    memory.held = "Apple"
+    agent.act(fake_view(), memory)
+    assert steps(memory.plan.ops) == [("slice", "SliceObject", ("Apple",), "")]
+
+
+def test_without_ranked_types_a_pickup_takes_every_type_at_once():
+    pick = Behaviour("PickupObject", "manip_1", (("TissueBox", "ToiletPaper"),), close=(1,))
+    agent, memory = off({"ranked_types"}, [pick])
+    assert skills.likely(agent, memory, ("TissueBox", "ToiletPaper")) == ("TissueBox", "ToiletPaper")
+    agent, memory = running([pick])
+    assert skills.likely(agent, memory, ("TissueBox", "ToiletPaper")) == ("TissueBox",)
+
+
+def test_without_receptacle_state_a_put_into_a_fridge_is_not_closed_after():
+    cool = Behaviour("CoolObject", "manip_2", (("Apple",), ("Fridge",)))
+    agent, memory = off({"receptacle_state", "state_changes"}, [cool])
+    memory.plan.at, memory.held = 1, "Apple"
+    memory.last = movilan.LastAction("PutObject", "Fridge", 1.0, 1.0, 0.9)
+    after, _, _ = agent.perceive(fake_view(), memory)
+    assert [op.kind for op in after.plan.ops[2:]] == ["open", "pickup", "close"]   # no close, no "stowed" place
+    assert not after.plan.ops[3].why
+
+
+def test_disambiguation_at_run_time_takes_the_seen_type_the_words_name():
+    put = Behaviour("PutObject", "manip_2", (("Apple",), ("Dresser",)), words={"place": ["couch"]})
+    agent = movilan.MoViLan(movilan.AgentConfig(rules_on={"disambiguation"}))
+    memory = agent.next_behaviour(agent.start(behaviours=[put]))
+    memory.survey.surveyed, memory.held = True, "Apple"
+    memory.survey.panoramas, memory.survey.level_panoramas = [(0.0, 0.0)], [(0.0, 0.0)]   # nothing left to explore
+    memory.objects.entries = [ObjectEntry("Sofa", 3.0, 1.0, 0.4, key=1), ObjectEntry("Bed", 3.0, 3.0, 0.5, key=2)]
+    _, memory = skills.search(agent, memory, ("Dresser",), set(), ((0, 0), 0))
+    assert steps(memory.plan.ops[:1]) == [("put", "PutObject", ("Sofa",), "disambiguated")]
+    icebox = dataclasses.replace(put, words={"place": ["icebox"]})   # no seen type's name is like it
+    agent, memory = running([icebox])
+    memory.objects.entries = [ObjectEntry("Sofa", 3.0, 1.0, 0.4, key=1)]
+    assert agent.disambiguated(memory, memory.plan.ops[0]) is None
+    agent = movilan.MoViLan(movilan.AgentConfig(rules_on={"disambiguation"}))
+    assert agent.disambiguated(memory, memory.plan.ops[0]) is None
