@@ -56,13 +56,14 @@ IN_GOAL_STATE = "in goal state"       # the open, close or toggle it asked for a
 CLOSED = "closed receptacle"          # a put into a receptacle that stands closed: open it first
 CANNOT_PICK_UP = "cannot pick up"     # what the mask hit is not pickupable
 WRONG_TYPE = "wrong type"             # what the mask hit cannot take the action at all
+NOT_A_RECEPTACLE = "not a receptacle"  # what the mask hit of a put's receptacle holds nothing
 NOTHING_THERE = "nothing there"       # the mask hit no object (a false sighting)
 THOR_FAILURES = (
     ("already open", IN_GOAL_STATE), ("already closed", IN_GOAL_STATE), ("already on", IN_GOAL_STATE),
     ("already off", IN_GOAL_STATE), ("not openable", IN_GOAL_STATE),
     ("is closed", CLOSED),
     ("canpickup", CANNOT_PICK_UP),
-    ("not pickupable", WRONG_TYPE), ("not a receptacle", WRONG_TYPE), ("not receptacle", WRONG_TYPE),
+    ("not pickupable", WRONG_TYPE), ("not a receptacle", NOT_A_RECEPTACLE), ("not receptacle", NOT_A_RECEPTACLE),
     ("not an openable", WRONG_TYPE), ("not toggleable", WRONG_TYPE), ("canbesliced", WRONG_TYPE),
     ("not a valid object type to be placed", WRONG_TYPE),
     ("bad interact mask", NOTHING_THERE),
@@ -78,7 +79,7 @@ def failure_kind(message):
 def wrong_kind(message):
     """Whether a failure says the object cannot take the action at all ('must have the property
     CanPickup', 'NOT a receptacle', 'not an Openable object', ...): another ranked type is tried."""
-    return failure_kind(message) in (CANNOT_PICK_UP, WRONG_TYPE)
+    return failure_kind(message) in (CANNOT_PICK_UP, WRONG_TYPE, NOT_A_RECEPTACLE)
 
 
 class Seen(NamedTuple):
@@ -419,12 +420,12 @@ def recover(agent, mem, last, op, kind, message):
     if name == "PutObject" and kind == CLOSED:   # taken for one opened beside it: open it now
         objects.opened = [o for o in objects.opened if not same_opened(agent.cfg, o, last.target, where[1:])]
         return insert(mem, Op("open", "OpenObject", (last.target,), "closed", (last.x, last.z)))
-    if name == "PickupObject" and kind == CANNOT_PICK_UP and last.target in (agent.graph or {}).get("lies_on", {}):
-        # the knowledge graph has seen this type picked up: the mask hit something else (the U-Net's "Pot"
-        # on a microwave's door). That sighting is ruled out and forgotten; the type stays, retried below.
+    if mask_missed(agent, name, kind, last.target):
+        # the mask hit something else (the U-Net's "Pot" on a microwave's door, a sink's rim around its
+        # basin). That sighting is ruled out and forgotten; the type stays, retried below.
         rule_out(mem, where)
         mem.plan.path = []
-    elif op is not None and op.kind not in ("look", "goto") and kind in (CANNOT_PICK_UP, WRONG_TYPE):
+    elif op is not None and op.kind not in ("look", "goto") and kind in (CANNOT_PICK_UP, WRONG_TYPE, NOT_A_RECEPTACLE):
         rule_out(mem, where)
         rest = tuple(t for t in op.types if t != last.target)   # the wrong one of the ranked types
         if rest:
@@ -434,6 +435,16 @@ def recover(agent, mem, last, op, kind, message):
         if op.kind != "put" and name == "PickupObject":   # nothing else to try (a wrong mask retries below)
             return give_up(mem, f"{name}: no ranked type takes it ({message})")
     return retry(agent, mem, last, kind, message)
+
+
+def mask_missed(agent, name, kind, target):
+    """Whether THOR's refusal says the mask missed `target` rather than that the type cannot take the
+    action: a pickup refused as not pickupable, or a put refused as "NOT a receptacle", of a type the
+    knowledge graph has seen picked up, or seen things put into."""
+    lies_on = (agent.graph or {}).get("lies_on", {})
+    if name == "PickupObject" and kind == CANNOT_PICK_UP:
+        return target in lies_on
+    return name == "PutObject" and kind == NOT_A_RECEPTACLE and any(target in r for r in lies_on.values())
 
 
 def rule_out(mem, where):

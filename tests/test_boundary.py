@@ -345,7 +345,7 @@ def test_the_agents_failure_tests_still_match_the_scrubbed_texts(env):
     scrubbed = {
         "Mug|+01.00|+00.90|-01.00 must have the property CanPickup to be picked up.": skills.CANNOT_PICK_UP,
         "Apple_8d3f is not a valid Object Type to be placed in Toilet_1a": skills.WRONG_TYPE,
-        "This target object is NOT a receptacle!": skills.WRONG_TYPE,
+        "This target object is NOT a receptacle!": skills.NOT_A_RECEPTACLE,
         "Cabinet|+00.10|+00.40|-01.20 is already closed": skills.IN_GOAL_STATE,
         "can't toggle object on if it's already on!": skills.IN_GOAL_STATE,
         "Fridge|-02.10|+00.00|+01.07 is closed: open it before putting anything in": skills.CLOSED,

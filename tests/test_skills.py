@@ -95,14 +95,14 @@ def test_a_goto_walks_to_what_the_next_behaviour_handles():
     ("Cabinet is already open", skills.IN_GOAL_STATE),
     ("Drawer is closed: open it before putting anything in", skills.CLOSED),
     ("Mug must have the property CanPickup to be picked up.", skills.CANNOT_PICK_UP),
-    ("This target object is NOT a receptacle!", skills.WRONG_TYPE),
+    ("This target object is NOT a receptacle!", skills.NOT_A_RECEPTACLE),
     ("Apple is not a valid Object Type to be placed in Toilet", skills.WRONG_TYPE),
     ("Bad interact mask", skills.NOTHING_THERE),
     ("Agent hand has something in it already! Can't pick up anything else", ""),
 ])
 def test_failure_texts_have_one_meaning_each(message, kind):
     assert skills.failure_kind(message) == kind
-    assert skills.wrong_kind(message) == (kind in (skills.CANNOT_PICK_UP, skills.WRONG_TYPE))
+    assert skills.wrong_kind(message) == (kind in (skills.CANNOT_PICK_UP, skills.WRONG_TYPE, skills.NOT_A_RECEPTACLE))
 
 
 # --- recoveries, through a failed interaction in the observation ----------------------------
@@ -118,6 +118,22 @@ def test_a_pickup_refused_for_a_pickupable_type_keeps_the_type():
     memory.plan.ops = [Op("pickup", "PickupObject", ("Pan", "Pot"))]
     after, _, _ = agent.perceive(fake_view(success=False, message=refusal), memory)
     assert after.plan.ops[0].types == ("Pot",)   # no Pan picked up in the graph: the next ranked type
+
+
+def test_a_put_refused_as_not_a_receptacle_keeps_a_type_things_go_into():
+    graph = {"lies_on": {"Egg": {"SinkBasin": 4}}}
+    put = Behaviour("PutObject", "manip_2", (("Egg",), ("SinkBasin", "CounterTop")))
+    agent, memory = running([put], graph)
+    memory.held = "Egg"
+    memory.last = movilan.LastAction("PutObject", "SinkBasin", 1.0, 1.0, 0.8)
+    refusal = "This target object is NOT a receptacle!"
+    after, _, _ = agent.perceive(fake_view(success=False, message=refusal), memory)
+    assert after.plan.ops[0].types == ("SinkBasin", "CounterTop")   # the mask hit the sink's rim
+    assert after.objects.ruled_out[-1][0] == "SinkBasin"
+    memory.last = movilan.LastAction("PutObject", "CounterTop", 1.0, 1.0, 0.8)
+    memory.plan.ops = [Op("put", "PutObject", ("CounterTop", "SinkBasin"))]
+    after, _, _ = agent.perceive(fake_view(success=False, message=refusal), memory)
+    assert after.plan.ops[0].types == ("SinkBasin",)   # nothing put on a counter in the graph: the next type
 
 
 def test_a_put_into_a_closed_receptacle_opens_it_first():
