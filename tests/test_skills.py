@@ -299,6 +299,8 @@ def test_the_rules_page_names_functions_and_tests_that_exist():
         assert f"def {name}(" in tests, name
     for module, name in set(re.findall(r"`(mapping|skills|movilan|planner)\.(?!py`)(\w+)", page)):
         assert hasattr(importlib.import_module(module), name), f"{module}.{name}"
+    for group in skills.RULE_GROUPS:   # every switch is on the page, with what it is worth
+        assert f"`{group}`" in page, group
     for name in set(re.findall(r"`(\w+)`", page)) & {"min_pixels", "receptacle_pixels", "search_steps",
                                                       "narrow_steps", "max_retries"}:
         assert hasattr(movilan.AgentConfig, name), name
