@@ -63,6 +63,13 @@ def test_compare_lists_the_records_that_differ(tmp_path):
     assert same.returncode == 0 and "0 records differ" in same.stdout
     differ = run("eval.py", "--compare", str(tmp_path / "a.json"), str(tmp_path / "b.json"), timeout=60)
     assert differ.returncode == 1 and "t1#0" in differ.stdout and "t2" not in differ.stdout
+    assert "MoViLan 2/2" in differ.stdout   # each result's successes
+
+
+def test_an_unknown_rule_group_is_one_line_naming_it():
+    bad = run("eval.py", "--rules-off", "search,paths", "--n", "7", timeout=120)
+    assert bad.returncode == 2 and "unknown rule group 'paths'" in bad.stderr
+    assert "Traceback" not in bad.stderr
 
 
 @pytest.mark.slow
