@@ -56,7 +56,7 @@ IN_GOAL_STATE = "in goal state"       # the open, close or toggle it asked for a
 CLOSED = "closed receptacle"          # a put into a receptacle that stands closed: open it first
 CANNOT_PICK_UP = "cannot pick up"     # what the mask hit is not pickupable
 WRONG_TYPE = "wrong type"             # what the mask hit cannot take the action at all
-NOT_A_RECEPTACLE = "not a receptacle"  # what the mask hit of a put's receptacle holds nothing
+NOT_A_RECEPTACLE = "not a receptacle"  # what a put's mask hit holds nothing (a sink's rim, not its basin)
 NOTHING_THERE = "nothing there"       # the mask hit no object (a false sighting)
 THOR_FAILURES = (
     ("already open", IN_GOAL_STATE), ("already closed", IN_GOAL_STATE), ("already on", IN_GOAL_STATE),
