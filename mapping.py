@@ -584,25 +584,15 @@ def dead_reckon(pose, last, success, cfg):
     return pose
 
 
-def free_cells(nav, amap, pose, around=3, optimistic=False, escape=0):
+def free_cells(nav, amap, pose, around=3):
     """The planner's cells in the start frame: (x_cell, z_cell) of every navigable cell, the cells
     stood on, and the unseen cells within `around` cells of the agent (the floor below the camera's
-    view), minus registered collisions; `optimistic`: every unseen cell too (a plan through what has
-    not been seen yet, taken when the seen cells hold none; a wrong guess costs a collision, which is
-    registered and planned around); `escape`: the mapped obstacles within this many cells of the agent
-    too (a counter's overhang seen from above can box in the cell the agent stands on)."""
+    view), minus registered collisions (A* plans over the seen floor only, Sec. 3.4)."""
     o = nav.shape[0] // 2
     r, c = o - pose.z_cell, o + pose.x_cell
-
-    def square(k):
-        box = np.zeros(nav.shape, bool)
-        box[max(r - k, 0):r + k + 1, max(c - k, 0):c + k + 1] = True
-        return box
-    unseen = nav == UNKNOWN
-    free = (nav == NAVIGABLE) | amap.visited | (unseen & (square(around) | optimistic))
-    if escape:
-        free |= (nav == OBSTACLE) & square(escape)
-    free &= ~amap.collision
+    near = np.zeros(nav.shape, bool)
+    near[max(r - around, 0):r + around + 1, max(c - around, 0):c + around + 1] = True
+    free = ((nav == NAVIGABLE) | amap.visited | ((nav == UNKNOWN) & near)) & ~amap.collision
     rows, cols = np.nonzero(free)
     return set(zip((cols - o).tolist(), (o - rows).tolist()))
 

@@ -33,12 +33,9 @@ KNIVES = ("Knife", "ButterKnife")
 SURFACES = ("CounterTop", "DiningTable", "SideTable", "Desk", "CoffeeTable", "Dresser", "Shelf", "Bed", "Sofa",
             "ArmChair")
 """Where the agent sets down what it holds when the hand must be freed (ours)."""
-PLAN_TIERS = ({}, {"optimistic": True}, {"optimistic": True, "escape": 2})
-"""free_cells' arguments for A*, tried in turn: the seen floor, then unseen cells too, then the mapped
-obstacles next to the agent too."""
 
 RULE_GROUPS = ("targeted_navigation", "search", "ranked_types", "placed", "slicing", "state_changes",
-               "receptacle_state", "thor_answers", "segmentation_trust", "path_tiers", "disambiguation")
+               "receptacle_state", "thor_answers", "segmentation_trust", "disambiguation")
 """The run-time rules in groups that share one cause (docs/agent_rules.md has each one's reason and its
 worth on dev). AgentConfig.rules_off switches groups off to measure them; "disambiguation" (the paper's
 call at run time) is off unless AgentConfig.rules_on names it."""
@@ -122,8 +119,6 @@ class Plan:
     """The current operation may take the lower-ranked types of its argument (Behaviour.close): its search
     for the types the name most likely means has failed, or took cfg.narrow_steps."""
     path: list = field(default_factory=list)
-    path_tier: int = 0
-    """Which of PLAN_TIERS the current path was planned over (its next MoveAhead is checked on that map)."""
     tried: set = field(default_factory=set)
     """Planning goals ((cell, heading), entry key) already tried for the current operation."""
     searched: set = field(default_factory=set)
@@ -660,10 +655,10 @@ def approach(agent, mem, types, stats, at=None, view=None):
     the current path, or plan one with A* to the goals around the remembered instances (4 sides of
     each, nearest first), or search (panorama, unexplored places, closed containers)."""
     plan = mem.plan
+    if plan.path:
+        return plan.path.pop(0), mem   # a MoveAhead that fails registers a collision and drops the path
     cells = free_cells(mem.nav, mem.amap, mem.pose)
     state = ((mem.pose.x_cell, mem.pose.z_cell), int(mem.pose.heading) % 360)
-    if plan.path:
-        return follow_path(agent, mem, types, stats, at, cells, state, view)
     op = current_op(mem)
     entries = approach_entries(agent, mem, op, types, at)
     goals = goal_poses(agent, mem, entries, cells)
@@ -673,27 +668,13 @@ def approach(agent, mem, types, stats, at=None, view=None):
             return action, mem
         plan.tried.add((state, goals[state].key))
         return approach(agent, mem, types, stats, at, view)
-    path, goals = plan_path(agent, mem, entries, cells, state, goals)
+    path = planner.astar(cells, state, set(goals)) if goals else None   # over the seen floor (Sec. 3.4)
     if path:
         plan.path = path[1:]
         return path[0], mem
     for g in goals:
         plan.tried.add((g, goals[g].key))
     return search(agent, mem, known_rank(types, mem.objects.entries, placed=op.kind != "pickup"), cells, state, view)
-
-
-def follow_path(agent, mem, types, stats, at, cells, state, view):
-    """The path's next action; a MoveAhead into a cell no longer free on the map it was planned over
-    drops the path and plans again."""
-    plan = mem.plan
-    action = plan.path.pop(0)
-    if action == "MoveAhead" and rule(agent, "path_tiers"):
-        di, dk = planner.HEADING_STEP[state[1]]
-        pool = free_cells(mem.nav, mem.amap, mem.pose, **PLAN_TIERS[plan.path_tier]) if plan.path_tier else cells
-        if (state[0][0] + di, state[0][1] + dk) not in pool:
-            plan.path = []
-            return approach(agent, mem, types, stats, at, view)
-    return action, mem
 
 
 def approach_entries(agent, mem, op, types, at):
@@ -722,23 +703,6 @@ def face(agent, mem, o, state):
     want = math.degrees(math.atan2(agent.map_cfg.camera_height - o.y, max(dist, 0.1)))
     want = min(max(round(want / cfg.look_step) * cfg.look_step, cfg.horizons[0]), cfg.max_face_down)
     return look_to(mem, want)
-
-
-def plan_path(agent, mem, entries, cells, state, goals):
-    """A* to the goals over the seen floor; no goal or no path: through the unseen cells, then, boxed
-    in, past the obstacles next to it (Sec. 3.4: collisions remap). (path or None, goals)."""
-    plan = mem.plan
-    path, plan.path_tier = (planner.astar(cells, state, set(goals)) if goals else None), 0
-    pool = cells
-    for tier in (1, 2):
-        if path or not entries or not rule(agent, "path_tiers"):
-            break
-        if tier == 2 and any((state[0][0] + di, state[0][1] + dk) in pool for di, dk in planner.HEADING_STEP.values()):
-            break   # a free cell beside it: not boxed in
-        pool = free_cells(mem.nav, mem.amap, mem.pose, **PLAN_TIERS[tier])
-        goals = {**goal_poses(agent, mem, entries, pool), **goals}
-        path, plan.path_tier = (planner.astar(pool, state, set(goals)) if goals else None), tier
-    return path, goals
 
 
 def goal_poses(agent, mem, entries, cells):
@@ -880,6 +844,6 @@ def explore(agent, mem, types, cells, state):
     mem.plan.tried.add(("explore", goal[0]))
     if not path:
         return None
-    mem.plan.path, mem.plan.path_tier = path[1:], 0
+    mem.plan.path = path[1:]
     note(mem, f"searching for {types}: exploring {goal[0]}")
     return path[0]

@@ -165,15 +165,15 @@ def test_a_placed_object_is_marked_by_the_receptacle_it_went_into():
     assert len(fresh) == 2 and not fresh[0].placed and fresh[1].placed and fresh[1].x == 1.05
 
 
-def test_obstacles_boxing_in_the_agent_are_passable_only_when_escaping():
+def test_the_planners_cells_are_the_seen_floor_and_the_unseen_cells_around_the_agent():
     cfg = mapping.MappingConfig()
     amap = mapping.new_map(cfg)
     m = cfg.map_size
     nav = np.full((m, m), mapping.OBSTACLE, np.int8)
     pose = mapping.Pose(0, 0, 0.0, 30.0)
-    assert mapping.free_cells(nav, amap, pose) == set()
-    assert (1, 0) in mapping.free_cells(nav, amap, pose, escape=2)
-    assert (3, 0) not in mapping.free_cells(nav, amap, pose, escape=2)
+    assert mapping.free_cells(nav, amap, pose) == set()   # boxed in by mapped obstacles: nothing to plan over
+    nav[:] = mapping.UNKNOWN
+    assert (3, 0) in mapping.free_cells(nav, amap, pose) and (4, 0) not in mapping.free_cells(nav, amap, pose)
 
 
 def test_grounding_picks_one_of_several_same_type_instances_in_reach():
