@@ -750,7 +750,7 @@ def build_parser():
                    help="pixel comparison's pictures DIR/<word>/*.png (`python train.py lingunet` writes them to "
                         "~/.cache/movilan-pytorch/image_bank): scored with --grounding, used by --rules-on disambiguation")
     p.add_argument("--rules-off", default="", metavar="G[,G]", help="switch the agent's rule groups off (their worth: "
-                   "docs/agent_rules.md): " + ", ".join(skills.RULE_GROUPS[:-1]))
+                   "docs/agent_rules.md): " + ", ".join(g for g in skills.RULE_GROUPS if g != "disambiguation"))
     p.add_argument("--rules-on", default="", metavar="G", help="disambiguation: the paper's call at run time (off by default)")
     p.add_argument("--disambiguation", type=Path, nargs="?", const=DISAMBIGUATION_LIST, metavar="FILE",
                    help="score label comparison on a TSV of word, true type, candidate types "
