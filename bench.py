@@ -234,7 +234,8 @@ def bench_seg(ckpt=None, n=30):
     with torch.no_grad():
         total = median_ms(n, len(frames), lambda i: mapping.segment(model, frames[i].rgb, frames[i].depth))
         enc = median_ms(n, len(frames), lambda i: model.backbone.features(small(frames[i])))
-    classes = [model.classify(torch.from_numpy(fr.rgb).permute(2, 0, 1)[None])[0].numpy() for fr in frames]
+    classes = [model.classify(torch.from_numpy(fr.rgb).permute(2, 0, 1)[None], depth=torch.from_numpy(fr.depth)[None])[0].numpy()
+               for fr in frames]
     split = median_ms(n, len(frames), lambda i: mapping.split_instances(classes[i], frames[i].depth,
                                                                         model.cfg.classes, rgb=frames[i].rgb))
     print(f"segment_300x300: {total:.1f} ms per frame (median of {n}, 1 thread; encoder at "
@@ -321,7 +322,8 @@ def bench_ground(ckpt=None, n=30):
     with torch.no_grad():
         feats = [models.backbone_features(backbone, xi, lingunet.cfg.encoder_size) for xi in x]
         # the segmentation's class map, which the agent computes for every frame anyway
-        classes = [model.segmenter.classify(xi)[0] if model.segmenter is not None else None for xi in x]
+        classes = [model.segmenter.classify(xi, depth=torch.from_numpy(e.depth)[None])[0]
+                   if model.segmenter is not None else None for xi, e in zip(x, examples)]
 
     def ground(i):
         e = examples[i]

@@ -488,7 +488,7 @@ def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unsee
 
     def segment(rgb, depth):   # the agent's way: the U-Net's classes, then instances split by depth
         x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
-        pred = model.classify(x, exact=exact_head)[0].numpy()
+        pred = model.classify(x, exact=exact_head, depth=torch.from_numpy(depth)[None])[0].numpy()
         return (pred, *mapping.split_instances(pred, depth, classes, rgb=rgb))
 
     t0 = time.perf_counter()
@@ -507,7 +507,7 @@ def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
 
     def segment(rgb, depth):
         with torch.no_grad():
-            pred = model.classify(torch.from_numpy(rgb).permute(2, 0, 1)[None])[0].numpy()
+            pred = model.classify(torch.from_numpy(rgb).permute(2, 0, 1)[None], depth=torch.from_numpy(depth)[None])[0].numpy()
         return (pred, *mapping.split_instances(pred, depth, classes, rgb=rgb))
 
     draw_segmentation_figure(segment, classes, out, seed, n)
@@ -526,9 +526,10 @@ def eval_grounding(ckpt: Path, n: int = 300, seed: int = 0, split: str = "unseen
     model = open_checkpoint(ckpt, movilan.load_grounding, TRAIN_COMMANDS["lingunet.pt"])
     print(look_mismatch(ckpt, look) or f"{ckpt}: trained on the {look} look")
 
-    def encode(rgb):   # once per frame: the backbone's features and, when LingUNet reads them, the U-Net's classes
+    def encode(rgb, depth):   # once per frame: the backbone's features and, when LingUNet reads them, the U-Net's classes
         x = torch.from_numpy(rgb).permute(2, 0, 1)[None]
-        classes = model.segmenter.classify(x)[0] if model.segmenter is not None else None
+        classes = (model.segmenter.classify(x, depth=torch.from_numpy(depth)[None])[0]
+                   if model.segmenter is not None else None)
         return models.backbone_features(model.backbone, x, model.lingunet.cfg.encoder_size), classes
 
     def choose(ex, encoded):
@@ -564,9 +565,9 @@ def grounding_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
     other candidates outlined in grey). Written to `out` (PNG)."""
     model = movilan.load_grounding(ckpt)
     draw_grounding_figure(
-        lambda ex, words: movilan.grounding_map(model, ex.rgb, words).numpy(),
+        lambda ex, words: movilan.grounding_map(model, ex.rgb, words, depth=ex.depth).numpy(),
         lambda ex, words: movilan.ground(model, ex.rgb, words, ex.instances, ex.instance_types,
-                                         [ex.instance_types[ex.target]]), out, seed, n)
+                                         [ex.instance_types[ex.target]], depth=ex.depth), out, seed, n)
 
 
 # eval.py --language-only: instructions -> behaviours scored against ALFRED's plan.high_pddl,

@@ -537,7 +537,7 @@ def segment(model, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict
                          f"got {depth.shape} {depth.dtype}")
     x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]   # (1, 3, H, W)
     with torch.no_grad():
-        classes = model.classify(x)[0].numpy()                               # (H, W)
+        classes = model.classify(x, depth=torch.from_numpy(np.ascontiguousarray(depth, np.float32))[None])[0].numpy()
     return split_instances(classes, depth, model.cfg.classes, rgb=rgb)
 
 

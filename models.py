@@ -927,6 +927,10 @@ class SegmentationUNetConfig:
     """Half-width of the chromaticity table in log units (values beyond are clamped)."""
     finetune_encoder: bool = False
     """Train the backbone too (then the checkpoint stores it); False keeps ImageNet weights frozen."""
+    depth_channels: tuple = ()
+    """Channels of the depth branch at strides 2..32 of the encoder input (ours; (): RGB only). Its maps
+    join the backbone's at each stride. Once a room's materials are drawn at random, a type's colour
+    says little; its size and height in metres, which depth gives, stay (the varied look)."""
 
 
 def conv_bn_relu(c_in: int, c_out: int, kernel: int = 1, stride: int = 1, groups: int = 1) -> nn.Sequential:
@@ -996,7 +1000,12 @@ class SegmentationUNet(nn.Module):
         self.backbone = backbone or EfficientNetLite0()
         if not cfg.finetune_encoder:
             self.backbone.requires_grad_(False)
-        enc = self.backbone.feature_channels                        # [16, 24, 40, 112, 320]
+        depth = list(cfg.depth_channels)
+        if depth and len(depth) != 5:
+            raise ValueError(f"depth_channels must give 5 widths (strides 2..32), got {cfg.depth_channels}")
+        self.depth_branch = nn.Sequential(*(conv_bn_relu(c_in, c_out, 3, 2) for c_in, c_out in
+                                            zip([2] + depth[:-1], depth))) if depth else None
+        enc = [e + d for e, d in zip(self.backbone.feature_channels, depth or [0] * 5)]  # [16, 24, 40, 112, 320] + depth
         dec = list(cfg.decoder_channels)
         deep = [enc[4]] + dec[:-1]
         self.up = nn.ModuleList(UpBlock(d, s, o) for d, s, o in zip(deep, enc[3:0:-1], dec))
@@ -1021,6 +1030,25 @@ class SegmentationUNet(nn.Module):
                               mode="bilinear", align_corners=False, antialias=True)  # (B, 3, S, S)
         with torch.set_grad_enabled(self.cfg.finetune_encoder and torch.is_grad_enabled()):
             return self.backbone.features(small)
+
+    def features(self, rgb: torch.Tensor, depth: torch.Tensor | None = None,
+                 feats: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
+        """The maps the decoder and the head read: the backbone's (`encode`, or `feats` if already
+        computed), each joined with the depth branch's map of the same stride when the U-Net reads depth.
+        depth: (B, H, W) metres, the frame's."""
+        feats = feats if feats is not None else self.encode(rgb.float())
+        if self.depth_branch is None:
+            return feats
+        if depth is None:
+            raise ValueError("this segmentation U-Net reads depth (SegmentationUNetConfig.depth_channels): pass depth=")
+        d = F.interpolate(depth.float()[:, None], size=(self.cfg.encoder_size,) * 2, mode="bilinear",
+                          align_corners=False)                                 # (B, 1, S, S) metres
+        h = torch.cat([d / 5.0, 1.0 / (1.0 + d)], 1)                           # far and near both resolved
+        out = []
+        for f, layer in zip(feats, self.depth_branch):
+            h = layer(h)                                                       # (B, C_d, S/2^i, S/2^i)
+            out.append(torch.cat([f, h], 1))
+        return out
 
     def decode(self, feats: list[torch.Tensor]) -> torch.Tensor:
         """The U-Net decoder: deepest map up x2 at a time, joined with each skip -> (B, 48, S/4, S/4)."""
@@ -1047,37 +1075,39 @@ class SegmentationUNet(nn.Module):
         return [F.grid_sample(table, uv.clamp(-1, 1), mode="bilinear", padding_mode="border",
                               align_corners=True)]                             # (B, C_t, h, w)
 
-    def head_input(self, rgb: torch.Tensor) -> torch.Tensor:
+    def head_input(self, rgb: torch.Tensor, depth: torch.Tensor | None = None) -> torch.Tensor:
         """What the per-pixel head reads at half the frame's resolution: the decoder's map and the
         stride-2 skip, upsampled, the image stem and the chromaticity features of the pixel at the
         stem window's centre: (B, 48 + 16 + 16 + 16, ceil(H/2), ceil(W/2))."""
         image = self.image_stem(self.stem_input(rgb))                         # (B, 16, H/2, W/2)
-        feats = self.encode(rgb)
+        feats = self.features(rgb, depth)
         up = [F.interpolate(m, size=image.shape[-2:], mode="bilinear", align_corners=False)
               for m in (self.decode(feats), feats[0])]                         # (B, 48 | 16, H/2, W/2)
         return torch.cat(up + [image] + self.chroma_features(rgb[:, :, ::2, ::2]), 1)
 
-    def logits(self, rgb: torch.Tensor) -> torch.Tensor:
-        """(B, 3, H, W) 0..255 -> (B, K, ceil(H/2), ceil(W/2)) class logits."""
-        return self.head(self.head_input(rgb))
+    def logits(self, rgb: torch.Tensor, depth: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, 3, H, W) 0..255 (and depth (B, H, W) if the U-Net reads it) -> (B, K, ceil(H/2), ceil(W/2))."""
+        return self.head(self.head_input(rgb, depth))
 
-    def point_logits(self, rgb: torch.Tensor, points: torch.Tensor,
-                     feats: list[torch.Tensor] | None = None) -> torch.Tensor:
+    def point_logits(self, rgb: torch.Tensor, points: torch.Tensor, feats: list[torch.Tensor] | None = None,
+                     depth: torch.Tensor | None = None) -> torch.Tensor:
         """The logits of `logits` at N half-resolution pixels per frame, points (B, N, 2) as
         (row, column), computed at those pixels only: (B, K, N). The head and the stem's output
         pixels are independent per pixel, so a training step may score a few sampled pixels
         (train.py seg) at the cost of those; rgb may be uint8; `feats`: the encoder's maps, if
         already computed."""
-        return self.head(self.point_head_input(rgb, points, feats)[..., None])[..., 0]   # (B, K, N)
+        return self.head(self.point_head_input(rgb, points, feats, depth=depth)[..., None])[..., 0]  # (B, K, N)
 
     def point_head_input(self, rgb: torch.Tensor, points: torch.Tensor, feats: list[torch.Tensor] | None = None,
-                         decoded: torch.Tensor | None = None) -> torch.Tensor:
+                         decoded: torch.Tensor | None = None, depth: torch.Tensor | None = None) -> torch.Tensor:
         """`head_input` at N half-resolution pixels per frame, points (B, N, 2) as (row, column): (B, C, N).
-        `feats`, `decoded`: the encoder's maps and the decoder's, if already computed."""
+        `feats`: the backbone's maps (`encode`), `decoded`: with it, `features` and the decoder's, if
+        already computed."""
         b, _, h, w = rgb.shape
         hh, ww = -(-h // 2), -(-w // 2)
         rows, cols = points[..., 0], points[..., 1]                            # (B, N)
-        feats = feats if feats is not None else self.encode(rgb.float())
+        if decoded is None:
+            feats = self.features(rgb, depth, feats)
         decoded = decoded if decoded is not None else self.decode(feats)
         # Bilinear with border padding at the half-resolution pixel centres in grid_sample's
         # [-1, 1] coordinates is F.interpolate(align_corners=False) there.
@@ -1102,22 +1132,23 @@ class SegmentationUNet(nn.Module):
         centre = pixels.view(b, 3, -1, 9)[..., 4:5]                            # (B, 3, N, 1)
         return torch.cat(up + [image] + self.chroma_features(centre), 1)[..., 0]  # (B, C, N)
 
-    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor | None = None) -> torch.Tensor:
         """(B, 3, H, W) -> (B, K, H, W) class logits, bilinearly upsampled."""
-        return F.interpolate(self.logits(rgb), size=rgb.shape[-2:], mode="bilinear", align_corners=False)
+        return F.interpolate(self.logits(rgb, depth), size=rgb.shape[-2:], mode="bilinear", align_corners=False)
 
     @torch.no_grad()
-    def classify(self, rgb: torch.Tensor, exact: bool = False) -> torch.Tensor:
-        """(B, 3, H, W) -> (B, H, W) int64 class ids: the argmax of `logits` (half resolution), brought
-        to full resolution by `colour_guided_upsample` (cheaper than upsampling K logit maps). The head
-        runs coarse to fine (`coarse_to_fine`, on `point_head_input`) unless `exact`. For eval mode."""
+    def classify(self, rgb: torch.Tensor, exact: bool = False, depth: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, 3, H, W) (and depth (B, H, W) metres, if the U-Net reads it) -> (B, H, W) int64 class ids:
+        the argmax of `logits` (half resolution), brought to full resolution by `colour_guided_upsample`
+        (cheaper than upsampling K logit maps). The head runs coarse to fine (`coarse_to_fine`, on
+        `point_head_input`) unless `exact`. For eval mode."""
         b, _, h, w = rgb.shape
         hh, ww = -(-h // 2), -(-w // 2)
         if exact:
-            x = self.head_input(rgb)                                           # (B, 96, H/2, W/2)
+            x = self.head_input(rgb, depth)                                    # (B, 96, H/2, W/2)
             ids = np.stack([self.head_argmax(frame.reshape(x.shape[1], -1)).reshape(hh, ww) for frame in x])
             return colour_guided_upsample(torch.from_numpy(ids), rgb)
-        feats = self.encode(rgb)
+        feats = self.features(rgb, depth)
         decoded = self.decode(feats)
         colour = rgb[:, :, ::2, ::2].numpy().astype(np.int16)                  # (B, 3, H/2, W/2)
         ids = []

@@ -148,12 +148,12 @@ def instance_classes(instances, instance_types, class_names):
 
 
 @torch.no_grad()
-def grounding_map(model, rgb, words, features=None, classes=None):
+def grounding_map(model, rgb, words, features=None, classes=None, depth=None):
     """(H, W) probability over the frame's pixels of being the object the labelled words mean.
     rgb (H, W, 3) uint8; words: [(word, slot label)]; features: the backbone maps at strides 2..32
     if the segmentation pass already made them; classes: the segmentation U-Net's class id per
     pixel (H, W) if already computed (`SegmentationUNet.classify`), else LingUNets that read it run
-    model.segmenter on the frame."""
+    model.segmenter on the frame (with `depth`, (H, W) metres, for a U-Net that reads it)."""
     cfg = model.lingunet.cfg
     x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]     # (1, 3, H, W)
     if features is None:
@@ -161,7 +161,7 @@ def grounding_map(model, rgb, words, features=None, classes=None):
     shares = None
     if cfg.classes:
         if classes is None:
-            classes = model.segmenter.classify(x)[0]
+            classes = model.segmenter.classify(x, depth=None if depth is None else torch.as_tensor(depth)[None])[0]
         shares = models.class_fractions(torch.as_tensor(np.asarray(classes), dtype=torch.long)[None],
                                         len(cfg.classes), features[1].shape[-2:])      # (1, n, h, w)
     ids, mask = models.encode_grounding_text([([w for w, _ in words], [s for _, s in words])], cfg)
@@ -169,16 +169,17 @@ def grounding_map(model, rgb, words, features=None, classes=None):
     return models.LingUNet.probabilities(logits, rgb.shape[:2])[0]          # (H, W)
 
 
-def ground(model, rgb, words, instances, instance_types, candidate_types, features=None, classes=None):
+def ground(model, rgb, words, instances, instance_types, candidate_types, features=None, classes=None, depth=None):
     """The instance id the labelled words [(word, slot)] refer to among the instances of
     candidate_types in view (instances: (H, W) ids; instance_types: id -> type), or None when none
     is in view. One candidate is returned without running LingUNet. features / classes: the
-    backbone maps and the U-Net's class ids of this frame when the caller has them (see grounding_map)."""
+    backbone maps and the U-Net's class ids of this frame when the caller has them, depth its (H, W)
+    metres (see grounding_map)."""
     present = set(np.unique(instances).tolist())
     ids = sorted(i for i, t in instance_types.items() if t in set(candidate_types) and i in present)
     if len(ids) <= 1:
         return ids[0] if ids else None
-    p = grounding_map(model, rgb, words, features, classes)
+    p = grounding_map(model, rgb, words, features, classes, depth)
     mass = models.instance_mass(p, torch.from_numpy(np.asarray(instances)), max(present) + 1)
     return max(ids, key=lambda i: float(mass[i]))
 

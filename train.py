@@ -460,7 +460,8 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
         idx = torch.from_numpy(rng.integers(buffer.filled[0], size=cfg.batch_size))
         feats = [level[idx].float() for level in buffer.feats]
         points, targets = sample_points(buffer.labels[idx], cfg.points)
-        loss = torch.nn.functional.cross_entropy(model.point_logits(buffer.rgb[idx], points, feats), targets)
+        logits = model.point_logits(buffer.rgb[idx], points, feats, depth=buffer.depth[idx].float())
+        loss = torch.nn.functional.cross_entropy(logits, targets)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -507,6 +508,8 @@ def add_seg_parser(sub) -> argparse.ArgumentParser:
         ("decoder-channels", str, ",".join(map(str, sm.decoder_channels)),
          "U-Net decoder channels at strides 16, 8, 4, comma-separated"),
         ("head-channels", positive_int, sm.head_channels, "hidden channels of the per-pixel head"),
+        ("depth-channels", str, ",".join(map(str, sm.depth_channels)),
+         "widths of the depth branch at strides 2..32, 5 comma-separated, '' for RGB only"),
         ("chroma-bins", natural_int, sm.chroma_bins, "side of the learned chromaticity table, 0 for none"),
         ("frame-size", natural_int, sd.frame_size, "frame side, 0 for ALFRED's 300"),
         ("seed", seed_int, sd.seed, "seed"), LOOK, THREADS])
@@ -514,15 +517,25 @@ def add_seg_parser(sub) -> argparse.ArgumentParser:
     return seg
 
 
-def seg_main(args) -> int:
+def channel_list(text: str, n: int, flag: str, empty_ok: bool = False) -> tuple:
+    """'96,64,48' -> (96, 64, 48): n positive integers (or none, if empty_ok), else a one-line error."""
     try:
-        decoder = tuple(int(c) for c in args.decoder_channels.split(","))
+        widths = tuple(int(c) for c in text.split(",")) if text.strip() else ()
     except ValueError:
-        decoder = ()
-    if len(decoder) != 3 or min(decoder) < 1:
-        raise UsageError(f"--decoder-channels {args.decoder_channels!r}: must be 3 positive integers")
+        widths = None
+    if widths == () and empty_ok:
+        return widths
+    if not widths or len(widths) != n or min(widths) < 1:
+        raise UsageError(f"--{flag} {text!r}: must be {n} positive integers, comma-separated")
+    return widths
+
+
+def seg_main(args) -> int:
+    decoder = channel_list(args.decoder_channels, 3, "decoder-channels")
+    depth = channel_list(args.depth_channels, 5, "depth-channels", empty_ok=True)
     train_seg(args.out, SegmentationUNetConfig(encoder_size=args.encoder_size, decoder_channels=decoder,
-                                               head_channels=args.head_channels, chroma_bins=args.chroma_bins),
+                                               head_channels=args.head_channels, chroma_bins=args.chroma_bins,
+                                               depth_channels=depth),
               SegTrainConfig(steps=args.steps, minutes=args.minutes, batch_size=args.batch_size,
                              new_frames=args.new_frames, lr=args.lr, jitter_p=args.jitter_p,
                              dev_frames=args.dev_frames, aim_p=args.aim_p, buffer=args.buffer,
@@ -559,11 +572,11 @@ def grounding_set(split: str, n: int, seed: int, backbone, encoder_size: int, ke
     """Generate n expressions of rooms(split) with the backbone maps of their frames (house.training_data).
     `bank`, when given, collects up to bank_per_type crops per type; `segmenter` (a SegmentationUNet),
     when given, gives each frame's class ids."""
-    def encode(x):
+    def encode(x, depth):
         f = backbone_features(backbone, x, encoder_size)
         if segmenter is None:
             return f, None
-        ids = segmenter.classify(x)          # the U-Net's class shares per stride-4 cell, as at run time
+        ids = segmenter.classify(x, depth=depth)          # the U-Net's class shares per stride-4 cell, as at run time
         return f, class_fractions(ids, len(segmenter.cfg.classes), f[1].shape[-2:]).half()
 
     return grounding_tensors(split, n, seed, encode, keep_frames, bank, bank_per_type, size, look)

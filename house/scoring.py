@@ -210,7 +210,7 @@ def grounding_scores(encode, choose, n, seed, split, size, record) -> dict:
             continue
         if ex.rgb is not last:
             last, frames = ex.rgb, frames + 1
-            encoded = encode(ex.rgb)
+            encoded = encode(ex.rgb, ex.depth)
         ok = choose(ex, encoded) == ex.target
         right += ok
         chance += 1 / len(ex.candidates)

@@ -105,6 +105,7 @@ class SegBuffer(NamedTuple):
     """The replay buffer, preallocated: slot i holds one frame."""
     feats: list               # the frozen encoder's maps [(N, C_i, h_i, w_i)], fp16
     rgb: torch.Tensor         # (N, 3, H, W) uint8, as the model saw it (jittered or not)
+    depth: torch.Tensor       # (N, H, W) metres, fp16 (a U-Net with a depth branch reads it)
     labels: torch.Tensor      # (N, ceil(H/2), ceil(W/2)) int64 class ids
     filled: list              # [number of slots filled]
 
@@ -115,15 +116,17 @@ def empty_buffer(model, size: int, side: int) -> SegBuffer:
         shapes = [f.shape[1:] for f in model.encode(torch.zeros(1, 3, side, side))]
     return SegBuffer([torch.zeros(size, *s, dtype=torch.half) for s in shapes],
                      torch.zeros(size, 3, side, side, dtype=torch.uint8),
+                     torch.zeros(size, side, side, dtype=torch.half),
                      torch.zeros(size, -(-side // 2), -(-side // 2), dtype=torch.int64), [0])
 
 
 def render_into(buffer: SegBuffer, model, frames, classes, rng, new_frames: int, jitter_p: float) -> None:
     """Render new_frames frames (jittered with probability jitter_p), encode them in one batch with
     model.encode and put them in free slots of the buffer, or over random old ones once it is full."""
-    rgbs, labels = [], []
+    rgbs, labels, depths = [], [], []
     for _ in range(new_frames):
         f = next(frames)
+        depths.append(torch.from_numpy(f.depth))
         rgbs.append(appearance_jitter(f.rgb, f.entity, rng) if rng.random() < jitter_p else f.rgb)
         labels.append(torch.from_numpy(class_labels(f, classes)[::2, ::2]))
     x = torch.from_numpy(np.stack(rgbs)).permute(0, 3, 1, 2)                 # (n, 3, H, W) uint8
@@ -136,6 +139,7 @@ def render_into(buffer: SegBuffer, model, frames, classes, rng, new_frames: int,
     for level, f in zip(buffer.feats, feats):
         level[slots] = f.half()
     buffer.rgb[slots] = x
+    buffer.depth[slots] = torch.stack(depths).half()
     buffer.labels[slots] = torch.stack(labels)
 
 
@@ -162,7 +166,8 @@ def seg_dev_scores(model, classes, n: int, seed: int, look: str = "plain") -> di
         labels = class_labels(f, classes).ravel()
         for mode in conf:
             rgb = f.rgb if mode == "plain" else appearance_jitter(f.rgb, f.entity, rng)
-            pred = model.classify(torch.from_numpy(rgb).permute(2, 0, 1)[None])[0].numpy().ravel()
+            pred = model.classify(torch.from_numpy(rgb).permute(2, 0, 1)[None],
+                                  depth=torch.from_numpy(f.depth)[None])[0].numpy().ravel()
             conf[mode] += np.bincount(labels * k + pred, minlength=k * k)
     out = {}
     for mode, c in conf.items():
@@ -191,7 +196,7 @@ class GroundingSet(NamedTuple):
 def grounding_tensors(split: str, n: int, seed: int, encode, keep_frames: bool = False, bank: dict | None = None,
                       bank_per_type: int = 0, size: int | None = None, look: str = "plain") -> GroundingSet:
     """Generate n expressions of rooms(split), encode each frame once, pool the candidate masks to the
-    stride-4 grid. `encode(x)`, x (1, 3, H, W) uint8, gives the backbone maps at strides 2..32 and the
+    stride-4 grid. `encode(x, depth)`, x (1, 3, H, W) uint8, depth (1, H, W) metres, gives the backbone maps at strides 2..32 and the
     class shares per stride-4 cell (float16) or None. `bank`, when given, collects up to bank_per_type
     crops per type. Frames in the house's `look` (the training rooms' drawn anew per layout: drawn_house)."""
     feats, frame_of, texts, masks, target, kept, last = [[], [], [], []], [], [], [], [], [], None
@@ -203,7 +208,7 @@ def grounding_tensors(split: str, n: int, seed: int, encode, keep_frames: bool =
             last = ex.rgb
             x = torch.from_numpy(ex.rgb).permute(2, 0, 1)[None]
             with torch.no_grad():
-                f, shares = encode(x)
+                f, shares = encode(x, torch.from_numpy(ex.depth)[None])
             if shares is not None:
                 classes.append(shares)
             for level, m in zip(feats, f[1:5]):

@@ -134,6 +134,29 @@ def test_point_logits_are_the_map_at_those_pixels():
     assert torch.allclose(at, expect, atol=1e-5)
 
 
+def depth_unet(n_classes=5):
+    cfg = models.SegmentationUNetConfig(classes=tuple(f"c{i}" for i in range(n_classes)), encoder_size=64,
+                                        depth_channels=(4, 6, 8, 10, 12))
+    return models.SegmentationUNet(cfg).eval()
+
+
+def test_a_unet_with_a_depth_branch_reads_the_depth():
+    m = depth_unet()
+    x = torch.randint(0, 256, (2, 3, 41, 30)).float()
+    near, far = torch.full((2, 41, 30), 0.5), torch.full((2, 41, 30), 4.0)
+    with torch.no_grad():
+        a, b = m.logits(x, near), m.logits(x, far)
+        with pytest.raises(ValueError, match="reads depth"):
+            m.classify(x)
+        assert m.classify(x, depth=near).shape == (2, 41, 30)
+    assert a.shape == (2, 5, 21, 15) and not torch.allclose(a, b)
+    g = torch.Generator().manual_seed(1)       # the training step's points agree with the whole map
+    points = torch.stack([torch.randint(0, 21, (2, 40), generator=g), torch.randint(0, 15, (2, 40), generator=g)], -1)
+    with torch.no_grad():
+        at = m.point_logits(x, points, m.encode(x), depth=far)
+    assert torch.allclose(at, torch.stack([b[i][:, points[i, :, 0], points[i, :, 1]] for i in range(2)]), atol=1e-5)
+
+
 @needs_weights
 def test_folded_batchnorm_gives_the_same_logits():
     import copy
