@@ -20,6 +20,7 @@ import numpy as np
 from pathlib import Path
 
 from house import fifo, sim
+from house.materials import DEFAULT_LOOK
 from house.cli import add_debug_flag, cli_errors, positive_int
 from house.config import ALFRED_CAMERA
 from house.episode import alfred_action
@@ -32,7 +33,7 @@ def tour(n):
     return [("RotateRight", "LookDown", "MoveAhead", "RotateLeft", "LookUp", "MoveAhead")[i % 6] for i in range(n)]
 
 
-def frames_per_second(size, steps=60, look="plain"):
+def frames_per_second(size, steps=60, look=DEFAULT_LOOK):
     """In-process House.step with RGB + depth + instance segmentation, one core, in the house's `look`."""
     total, count = 0.0, 0
     for scene in BENCH_SCENES:
@@ -46,7 +47,7 @@ def frames_per_second(size, steps=60, look="plain"):
     return count / total
 
 
-def controller_ms_per_step(size=300, steps=60, look="plain"):
+def controller_ms_per_step(size=300, steps=60, look=DEFAULT_LOOK):
     """ms per Controller.step over the FIFO protocol, and the in-process ms for the same steps."""
     from ai2thor.controller import Controller
     c = Controller(local_executable_path=fifo.executable_path(), x_display="0", scene="FloorPlan1",
@@ -81,7 +82,7 @@ def sim_rss_mb(pid):
     return float("nan")
 
 
-def bench_sim(look="plain"):
+def bench_sim(look=DEFAULT_LOOK):
     """The simulator's figures in the house's `look` (plain or varied)."""
     print(f"look: {look}")
     print(f"sim_fps_300: {frames_per_second(300, look=look):.1f} frames/s")
@@ -367,7 +368,7 @@ def main(argv=None):
                         help="map: GCN checkpoint (default: %(default)s; untrained if absent)")
     parser.add_argument("--seg-ckpt", default=str(Path(__file__).resolve().parent / "checkpoints" / "seg.pt"),
                         help="seg: U-Net checkpoint (default: %(default)s; an untrained decoder if absent)")
-    parser.add_argument("--look", choices=["plain", "varied"], default="plain",
+    parser.add_argument("--look", choices=["plain", "varied"], default=DEFAULT_LOOK,
                         help="sim: the house's look (default: %(default)s)")
     parser.add_argument("--episodes", type=positive_int, default=1000, help="soak: episodes (default: %(default)s)")
     parser.add_argument("--every", type=positive_int, default=100,

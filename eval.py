@@ -33,6 +33,8 @@ DATA is the data directory: --data-root DIR, else $MOVILAN_DATA, else DATA_ROOT 
 The models and the agent run here; house/scoring.py, house/pictures.py and house/reports.py score, draw and
 print what they give, house/replay.py replays the expert and house/benchmark.py makes the episodes.
 """
+import argparse
+import dataclasses
 import os
 import signal
 import sys
@@ -50,6 +52,7 @@ import planner
 import skills
 from house import alfred, config, scene as sc, sim, subgoals
 from house import episode as ep
+from house.materials import DEFAULT_LOOK, LOOKS
 from house.episode import BoundaryError, Step, check_observation, observe
 from house.benchmark import (alfred_benchmark, episode_pairs, expert_behaviours, generated_benchmark, shard_of,
                              taskless_episode)
@@ -173,7 +176,7 @@ def take(env, action):
         env.interact(action[0], action[1])
 
 
-def run_episode(agent, flags, episode, annotation, parse="language", trace=None, max_steps=None, look="plain"):
+def run_episode(agent, flags, episode, annotation, parse="language", trace=None, max_steps=None, look=DEFAULT_LOOK):
     """One (trajectory, annotation) pair, ALFRED's eval_task.py loop: act until Stop, 1000 steps or 10
     failed actions; the agent sees only agent_view (and, for its ablation rows, the true map or the
     ground-truth instances), in the house's `look`. `trace(Step)` is called after every action, Stop included."""
@@ -200,7 +203,7 @@ def run_episode(agent, flags, episode, annotation, parse="language", trace=None,
     return record, memory, env
 
 
-def run_subgoal(agent, flags, episode, annotation, index, parse="language", look="plain"):
+def run_subgoal(agent, flags, episode, annotation, index, parse="language", look=DEFAULT_LOOK):
     """ALFRED's sub-goal evaluation of sub-goal `index`: the expert's actions before it are replayed (the
     agent takes their frames and actions as its own history), then the agent acts on that sub-goal's
     sentence alone until the condition holds (house.subgoals), Stop, 1000 steps or 10 failed actions."""
@@ -258,7 +261,7 @@ def seen_type(agent, view, event, object_id):
     return types.get(int(np.asarray(instances)[pixel]), "")
 
 
-def pair_subgoals(agent, flags, episode, a, parse="language", look="plain"):
+def pair_subgoals(agent, flags, episode, a, parse="language", look=DEFAULT_LOOK):
     """Table 2's records of one pair: every evaluable sub-goal; an exception in one is counted as its failure."""
     annotation = episode.annotations[a] if episode.annotations else {}
     records = []
@@ -446,7 +449,7 @@ def eval_disambiguation(path: Path) -> dict:
 MAP_ROOM_SPLITS = {"unseen": "unseen", "seen": "training", "dev": "dev"}
 
 
-def eval_mapping(split="unseen", n=60, seed=0, ckpt=None, figures=None, threads=1, look="plain") -> dict:
+def eval_mapping(split="unseen", n=60, seed=0, ckpt=None, figures=None, threads=1, look=DEFAULT_LOOK) -> dict:
     """Projection alone vs projection + GCN on n panoramas of the chosen rooms (unseen: ALFRED's 12;
     seen: the training rooms at new poses with re-placed objects; dev: the 8 held-out train rooms)."""
     torch.set_num_threads(threads)
@@ -476,26 +479,38 @@ def eval_mapping(split="unseen", n=60, seed=0, ckpt=None, figures=None, threads=
 # Perception: the segmentation figures on frames of house/samples.py (house/scoring.py
 # segmentation_scores); train.py seg draws its frames from the same sampler, in rooms('training').
 
+COLOUR_SHORTCUTS = {"upsample": "colour_upsample", "refine": "colour_refine", "split": "colour_split"}
+"""--colour-off's names for the segmentation U-Net's colour shortcuts (models.SegmentationUNetConfig)."""
+
+
+def colour_names(text: str) -> tuple:
+    """'upsample,split' -> ('upsample', 'split'), each a key of COLOUR_SHORTCUTS."""
+    names = tuple(n for n in text.split(",") if n)
+    unknown = [n for n in names if n not in COLOUR_SHORTCUTS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"{unknown[0]!r} is none of {', '.join(COLOUR_SHORTCUTS)}")
+    return names
+
+
 def eval_perception(ckpt: Path, n: int = 240, seed: int = 0, split: str = "unseen",
                     jitter: JitterConfig | None = None, exact_head: bool = False,
-                    look: str = "plain") -> dict:
+                    look: str = DEFAULT_LOOK, colour_off: tuple = ()) -> dict:
     """The segmentation figures on n frames of rooms(split), plain and jittered (`jitter`: default
     JitterConfig()); `exact_head`: the U-Net's head on every pixel instead of coarse to fine
-    (SegmentationUNet.classify)."""
+    (SegmentationUNet.classify); `colour_off`: the U-Net's colour shortcuts to switch off (COLOUR_SHORTCUTS)."""
     model = open_checkpoint(ckpt, models.load_segmentation_unet, TRAIN_COMMANDS["seg.pt"])
+    model.cfg = dataclasses.replace(model.cfg, **{COLOUR_SHORTCUTS[name]: False for name in colour_off})
     classes = model.cfg.classes
     print(look_mismatch(ckpt, look) or f"{ckpt}: trained on the {look} look")
 
     def segment(rgb, depth):   # the agent's way: the U-Net's classes, then instances split by depth
-        x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
-        pred = model.classify(x, exact=exact_head, depth=torch.from_numpy(depth)[None])[0].numpy()
-        return (pred, *mapping.split_instances(pred, depth, classes, rgb=rgb))
+        return mapping.segment(model, rgb, depth, exact_head, with_classes=True)
 
     t0 = time.perf_counter()
     print(f"perception: {n} frames from rooms('{split}') (seed {seed}), {ckpt}", flush=True)
     with torch.no_grad():
         scores = segmentation_scores(segment, classes, split, n, seed, jitter or JitterConfig(), look,
-                                     {"checkpoint": str(ckpt), "exact_head": exact_head})
+                                     {"checkpoint": str(ckpt), "exact_head": exact_head, "colour_off": list(colour_off)})
     return {"segmentation": {**scores, "seconds": round(time.perf_counter() - t0, 1)}}
 
 
@@ -503,14 +518,8 @@ def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
     """RGB | predicted classes | ground truth | predicted instances for n frames of the unseen
     rooms (one row each), written to `out` (PNG). Class colours: a fixed palette per class id."""
     model = models.load_segmentation_unet(ckpt)
-    classes = model.cfg.classes
-
-    def segment(rgb, depth):
-        with torch.no_grad():
-            pred = model.classify(torch.from_numpy(rgb).permute(2, 0, 1)[None], depth=torch.from_numpy(depth)[None])[0].numpy()
-        return (pred, *mapping.split_instances(pred, depth, classes, rgb=rgb))
-
-    draw_segmentation_figure(segment, classes, out, seed, n)
+    draw_segmentation_figure(lambda rgb, depth: mapping.segment(model, rgb, depth, with_classes=True),
+                             model.cfg.classes, out, seed, n)
 
 
 # Grounding: LingUNet's choice among 2+ instances of the target's type in view, on
@@ -519,7 +528,7 @@ def perception_figure(ckpt: Path, out: Path, seed: int = 0, n: int = 4) -> None:
 # that reads the segmentation's classes gets the U-Net's (checkpoints/seg.pt), as the agent would.
 
 def eval_grounding(ckpt: Path, n: int = 300, seed: int = 0, split: str = "unseen", size: int | None = None,
-                   look: str = "plain") -> dict:
+                   look: str = DEFAULT_LOOK) -> dict:
     """Share of n expressions with 2+ same-type candidates in view whose chosen instance
     (movilan.ground: the largest LingUNet probability mass) is the one the expression refers to,
     and the chance level (mean of 1 / candidates)."""
@@ -684,7 +693,7 @@ def build_parser():
     p.add_argument("--seg-figure", type=Path, metavar="PNG",
                    help="with --perception: also draw RGB | predicted classes | ground truth | predicted "
                         "instances for 4 unseen frames (the README's docs/perception.png)")
-    p.add_argument("--look", choices=["plain", "varied"], default="plain",
+    p.add_argument("--look", choices=LOOKS, default=DEFAULT_LOOK,
                    help="with --expert, --perception and the agent's jobs: the house's look, plain (one colour per type, boxes) "
                         "or varied (materials, textures, light and shapes) (default: %(default)s)")
     p.add_argument("--colour-lookup", action="store_true",
@@ -693,6 +702,10 @@ def build_parser():
     p.add_argument("--exact-head", action="store_true",
                    help="with --perception: evaluate the U-Net's head on every pixel, not coarse to fine "
                         "(the agent's way; the two agree on 99.96%% of pixels)")
+    p.add_argument("--colour-off", type=colour_names, default=(), metavar="NAMES",
+                   help="with --perception: switch off these colour shortcuts of the U-Net, comma-separated: "
+                        "upsample (colour-guided upsampling), refine (coarse to fine's colour test), split "
+                        "(instances cut at colour edges)")
     p.add_argument("--seg-ckpt", type=Path, default=ROOT / "checkpoints" / "seg.pt",
                    help="with --perception: checkpoint written by `python train.py seg` (default: %(default)s)")
     p.add_argument("--grounding", action="store_true",
@@ -878,7 +891,8 @@ def perception_main(args) -> dict:
         return metrics
     n, split = 240 if args.n is None else args.n, args.rooms or "unseen"
     metrics = {**eval_colour_lookup(split, n, args.seed, args.look),
-               **eval_perception(args.seg_ckpt, n, args.seed, split=split, exact_head=args.exact_head, look=args.look)}
+               **eval_perception(args.seg_ckpt, n, args.seed, split=split, exact_head=args.exact_head, look=args.look,
+                                 colour_off=args.colour_off)}
     print_perception_report(metrics)
     if args.seg_figure:
         perception_figure(args.seg_ckpt, args.seg_figure, args.seed)

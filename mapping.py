@@ -525,10 +525,12 @@ def split_instances(classes: np.ndarray, depth: np.ndarray, class_names: tuple,
     return instances, types
 
 
-def segment(model, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict]:
+def segment(model, rgb: np.ndarray, depth: np.ndarray, exact: bool = False, with_classes: bool = False) -> tuple:
     """The agent's instance segmentation: RGB (H, W, 3) uint8 and depth (H, W) float metres ->
     ("instances" (H, W) int32, 0 = none; "instance_types" {id: objectType}), the shape and
-    meaning of the ground-truth stand-in. `model`: models.SegmentationUNet in eval mode."""
+    meaning of the ground-truth stand-in; `with_classes`: (class ids (H, W), instances, types).
+    `model`: models.SegmentationUNet in eval mode (`exact`: its head on every pixel, see classify);
+    instances are split by colour edges too if its config says so (colour_split)."""
     rgb, depth = np.asarray(rgb), np.asarray(depth)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"segment: rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
@@ -537,8 +539,9 @@ def segment(model, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, dict
                          f"got {depth.shape} {depth.dtype}")
     x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]   # (1, 3, H, W)
     with torch.no_grad():
-        classes = model.classify(x, depth=torch.from_numpy(np.ascontiguousarray(depth, np.float32))[None])[0].numpy()
-    return split_instances(classes, depth, model.cfg.classes, rgb=rgb)
+        classes = model.classify(x, exact, torch.from_numpy(np.ascontiguousarray(depth, np.float32))[None])[0].numpy()
+    instances, types = split_instances(classes, depth, model.cfg.classes, rgb=rgb if model.cfg.colour_split else None)
+    return (classes, instances, types) if with_classes else (instances, types)
 
 
 def keep_freed_memory() -> bool:

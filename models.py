@@ -927,6 +927,14 @@ class SegmentationUNetConfig:
     """Half-width of the chromaticity table in log units (values beyond are clamped)."""
     finetune_encoder: bool = False
     """Train the backbone too (then the checkpoint stores it); False keeps ImageNet weights frozen."""
+    colour_upsample: bool = True
+    """Bring the half-resolution classes to full resolution along the frame's colours
+    (`colour_guided_upsample`); False repeats each 2x2."""
+    colour_refine: bool = True
+    """Coarse to fine asks the head again at pixels of their own colour (`coarse_to_fine`'s step); False
+    asks at class edges only."""
+    colour_split: bool = True
+    """The agent's instances come apart at colour edges too (mapping.split_instances with rgb)."""
     depth_channels: tuple = ()
     """Channels of the depth branch at strides 2..32 of the encoder input (ours; (): RGB only). Its maps
     join the backbone's at each stride. Once a room's materials are drawn at random, a type's colour
@@ -1147,7 +1155,7 @@ class SegmentationUNet(nn.Module):
         if exact:
             x = self.head_input(rgb, depth)                                    # (B, 96, H/2, W/2)
             ids = np.stack([self.head_argmax(frame.reshape(x.shape[1], -1)).reshape(hh, ww) for frame in x])
-            return colour_guided_upsample(torch.from_numpy(ids), rgb)
+            return self.upsample(torch.from_numpy(ids), rgb)
         feats = self.features(rgb, depth)
         decoded = self.decode(feats)
         colour = rgb[:, :, ::2, ::2].numpy().astype(np.int16)                  # (B, 3, H/2, W/2)
@@ -1158,17 +1166,24 @@ class SegmentationUNet(nn.Module):
                 points = torch.stack([flat // ww, flat % ww], -1)[None]         # (1, N, 2)
                 return self.head_argmax(self.point_head_input(
                     rgb[i:i + 1], points, [f[i:i + 1] for f in feats], decoded[i:i + 1])[0])
-            ids.append(self.coarse_to_fine(classes_at, colour[i]))
-        return colour_guided_upsample(torch.from_numpy(np.stack(ids)), rgb)
+            ids.append(self.coarse_to_fine(classes_at, colour[i], 8 if self.cfg.colour_refine else None))
+        return self.upsample(torch.from_numpy(np.stack(ids)), rgb)
+
+    def upsample(self, ids: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
+        """Half-resolution class ids (B, ceil(H/2), ceil(W/2)) -> (B, H, W), as the config says (colour_upsample)."""
+        if self.cfg.colour_upsample:
+            return colour_guided_upsample(ids, rgb)
+        h, w = rgb.shape[-2:]
+        return ids.repeat_interleave(2, 1).repeat_interleave(2, 2)[:, :h, :w]
 
     @staticmethod
-    def coarse_to_fine(classes_at, colour: np.ndarray, step: int = 8) -> np.ndarray:
+    def coarse_to_fine(classes_at, colour: np.ndarray, step: int | None = 8) -> np.ndarray:
         """The head's class per half-resolution pixel of one frame, (h, w) int64, from `classes_at`
         (flat pixel indices (N,) -> their classes (N,)), asked for every other pixel first (ours, by
         measurement). A pixel between (2 or 4) such samples of one class takes that class, unless its
         colour, `colour` (3, h, w) int16 (the frame's pixel at each half-resolution pixel), differs from
-        all of theirs by more than `step` (summed over channels): a thin object of its own colour. Edges
-        and those pixels (~2% of a house frame) are asked too. On 60 unseen frames 99.996% of pixels agree
+        all of theirs by more than `step` (summed over channels; None: no such test): a thin object of
+        its own colour. Edges and those pixels (~2% of a house frame) are asked too. On 60 unseen frames 99.996% of pixels agree
         with `classify(exact=True)`, for a third of the head's work. Pixel (2i + dy, 2j + dx) lies
         between the samples (i + oy, j + ox), oy <= dy, ox <= dx: each parity on strided views."""
         _, h, w = colour.shape
@@ -1185,7 +1200,7 @@ class SegmentationUNet(nn.Module):
             unlike, edge = np.ones((h2, w2), dtype=bool), np.zeros((h2, w2), dtype=bool)
             for oy, ox in [(oy, ox) for oy in range(dy + 1) for ox in range(dx + 1)]:
                 d = np.abs(pixels - colours[:, oy:oy + h2, ox:ox + w2])
-                unlike &= d[0] + d[1] + d[2] > step                             # a colour unlike them all
+                unlike &= step is not None and d[0] + d[1] + d[2] > step        # a colour unlike them all
                 edge |= labels[oy:oy + h2, ox:ox + w2] != first
             ids[dy::2, dx::2], ask[dy::2, dx::2] = first, unlike | edge
         ask = np.flatnonzero(ask)
@@ -1210,9 +1225,14 @@ class SegmentationUNet(nn.Module):
         return ids
 
     def decoder_state_dict(self) -> dict:
-        """What a checkpoint needs: everything but a frozen backbone (the pip package has it)."""
-        return {k: v for k, v in self.state_dict().items()
-                if self.cfg.finetune_encoder or not k.startswith("backbone.")}
+        """What a checkpoint needs: everything but a frozen backbone (the pip package has it), and never
+        the backbone's ImageNet head, which the U-Net does not use."""
+        return {k: v for k, v in self.state_dict().items() if not k.startswith(UNUSED_BACKBONE)
+                and (self.cfg.finetune_encoder or not k.startswith("backbone."))}
+
+
+UNUSED_BACKBONE = ("backbone.head_conv.", "backbone.head_bn.", "backbone.classifier.")
+"""The backbone's ImageNet head (1x1 to 1280 channels, classifier): no U-Net map comes from it."""
 
 
 def fold_conv_bn(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
@@ -1262,7 +1282,8 @@ def load_segmentation_unet(path: Path, weights: Path | None = None) -> Segmentat
     if not cfg.finetune_encoder:
         load_efficientnet_lite0(model.backbone, weights)
     missing, unexpected = model.load_state_dict(ckpt["model"], strict=False)
-    missing = [k for k in missing if cfg.finetune_encoder or not k.startswith("backbone.")]
+    missing = [k for k in missing if (cfg.finetune_encoder or not k.startswith("backbone."))
+               and not k.startswith(UNUSED_BACKBONE)]
     if missing or unexpected:
         raise ValueError(f"{path}: keys do not match SegmentationUNet: missing {missing[:5]}, "
                          f"unexpected {unexpected[:5]}")

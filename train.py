@@ -38,7 +38,7 @@ from tokenizer import WordPieceTokenizer, class_name_words, encode_words, normal
 from house.cli import (UsageError, add_debug_flag, atomic_write, git_commit, check_not_an_input, check_output_path, cli_errors,
                        finite_float, natural_float, natural_int, one_line, open_checkpoint, positive_float, positive_int,
                        probability, seed_int, value_type)
-from house.materials import LOOKS
+from house.materials import DEFAULT_LOOK, LOOKS
 from house.config import DATA_ROOT, data_root
 from house.samples import map_arrays, perception_frames, segmentation_classes
 from house.training_data import (GroundingSet, aligned_words, choose_threshold, chosen_annotations, condense, dihedral,
@@ -98,7 +98,7 @@ def add_flags(parser, rows) -> None:
 
 
 THREADS = ("threads", positive_int, None, "torch CPU threads (default: torch's choice)")
-LOOK = ("look", value_type(str, lambda v: v in LOOKS, "look (plain or varied)"), "plain",
+LOOK = ("look", value_type(str, lambda v: v in LOOKS, "look (plain or varied)"), DEFAULT_LOOK,
         "the house's look the frames are drawn in (varied: materials, textures, light, shapes)")
 
 
@@ -107,7 +107,7 @@ def linear_decay(opt, lr: float, step: int, steps: int, start: float, minutes: f
     `start` (a time.perf_counter), whichever ends first; False once one has run out: training is over."""
     progress = max(step / steps, (time.perf_counter() - start) / (60 * minutes))
     for group in opt.param_groups:
-        group["lr"] = lr * max(0.0, 1 - progress)
+        group["lr"] = lr * group.get("lr_scale", 1.0) * max(0.0, 1 - progress)
     return progress < 1
 
 
@@ -297,7 +297,7 @@ class GCNTrainConfig:
     max_steps: int = 0
     """Stop after this many steps (0: no limit; for smoke tests)."""
     seed: int = 0
-    look: str = "plain"
+    look: str = DEFAULT_LOOK
     """The house's look the panoramas are drawn in."""
 
 
@@ -432,7 +432,8 @@ class SegTrainConfig:
     dev_frames: int = 40      # frames of rooms('dev') scored at the end (pixel accuracy, mIoU)
     frame_size: int = 0       # frame side; 0: ALFRED's 300 (smaller for smoke tests)
     seed: int = 0
-    look: str = "plain"       # the house's look; varied: each layout's materials and light drawn anew
+    look: str = DEFAULT_LOOK       # the house's look; varied: each layout's materials and light drawn anew
+    backbone_lr_scale: float = 0.1  # a fine-tuned backbone's learning rate, as a share of lr
 
 
 def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> dict:
@@ -443,7 +444,10 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
     model = SegmentationUNet(model_cfg)
     load_efficientnet_lite0(model.backbone)
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    backbone = {id(p) for p in model.backbone.parameters()}
+    opt = torch.optim.AdamW([{"params": [p for p in params if id(p) not in backbone]},   # a fine-tuned backbone
+                             {"params": [p for p in params if id(p) in backbone],        # moves more slowly
+                              "lr_scale": cfg.backbone_lr_scale}], lr=cfg.lr, weight_decay=cfg.weight_decay)
     frames = perception_frames("training", 10 ** 9, cfg.seed, cfg.frames_per_layout, cfg.frame_size or None,
                                aim_p=cfg.aim_p, look=cfg.look, randomize=cfg.look == "varied")
     side = cfg.frame_size or 300
@@ -458,7 +462,7 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
     while linear_decay(opt, cfg.lr, step, cfg.steps, t0, cfg.minutes):
         render_into(buffer, model, frames, classes, rng, cfg.new_frames, cfg.jitter_p)
         idx = torch.from_numpy(rng.integers(buffer.filled[0], size=cfg.batch_size))
-        feats = [level[idx].float() for level in buffer.feats]
+        feats = [level[idx].float() for level in buffer.feats] or None   # none kept: the backbone is trained
         points, targets = sample_points(buffer.labels[idx], cfg.points)
         logits = model.point_logits(buffer.rgb[idx], points, feats, depth=buffer.depth[idx].float())
         loss = torch.nn.functional.cross_entropy(logits, targets)
@@ -476,7 +480,8 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
     metrics = {"steps": step, "frames_rendered": step * cfg.new_frames, "seconds": round(seconds, 1),
                "first_loss": losses[0], "last_loss": float(np.mean(losses[-min(100, max(1, step // 4)):])),
                "dev": dev}
-    save_checkpoint({"model": model.decoder_state_dict(), "config": asdict(model_cfg), "step": step, "look": cfg.look,
+    weights = {k: v.half() if k.startswith("backbone.") else v for k, v in model.decoder_state_dict().items()}
+    save_checkpoint({"model": weights, "config": asdict(model_cfg), "step": step, "look": cfg.look,
                      "metrics": metrics, "train_config": asdict(cfg), "command": command,
                      "commit": git_commit()}, out)
     if dev:
@@ -511,6 +516,9 @@ def add_seg_parser(sub) -> argparse.ArgumentParser:
         ("depth-channels", str, ",".join(map(str, sm.depth_channels)),
          "widths of the depth branch at strides 2..32, 5 comma-separated, '' for RGB only"),
         ("chroma-bins", natural_int, sm.chroma_bins, "side of the learned chromaticity table, 0 for none"),
+        ("finetune-encoder", value_type(int, lambda v: v in (0, 1), "0 or 1"), int(sm.finetune_encoder),
+         "1: train the backbone too, at --backbone-lr-scale x lr (stored in the checkpoint, fp16)"),
+        ("backbone-lr-scale", positive_float, sd.backbone_lr_scale, "a fine-tuned backbone's share of lr"),
         ("frame-size", natural_int, sd.frame_size, "frame side, 0 for ALFRED's 300"),
         ("seed", seed_int, sd.seed, "seed"), LOOK, THREADS])
     seg.set_defaults(run=seg_main)
@@ -535,11 +543,12 @@ def seg_main(args) -> int:
     depth = channel_list(args.depth_channels, 5, "depth-channels", empty_ok=True)
     train_seg(args.out, SegmentationUNetConfig(encoder_size=args.encoder_size, decoder_channels=decoder,
                                                head_channels=args.head_channels, chroma_bins=args.chroma_bins,
-                                               depth_channels=depth),
+                                               depth_channels=depth, finetune_encoder=bool(args.finetune_encoder)),
               SegTrainConfig(steps=args.steps, minutes=args.minutes, batch_size=args.batch_size,
                              new_frames=args.new_frames, lr=args.lr, jitter_p=args.jitter_p,
                              dev_frames=args.dev_frames, aim_p=args.aim_p, buffer=args.buffer,
-                             frame_size=args.frame_size, seed=args.seed, look=args.look),
+                             frame_size=args.frame_size, seed=args.seed, look=args.look,
+                             backbone_lr_scale=args.backbone_lr_scale),
               command=args.command_line)
     return 0
 
@@ -563,12 +572,12 @@ class LingUNetTrainConfig:
     eval_every: int = 250     # steps between dev scores (the best is kept)
     bank_per_type: int = 6    # crops per object type written to the default image bank
     seed: int = 0
-    look: str = "plain"       # the house's look the frames are drawn in
+    look: str = DEFAULT_LOOK       # the house's look the frames are drawn in
 
 
 def grounding_set(split: str, n: int, seed: int, backbone, encoder_size: int, keep_frames: bool = False,
                   bank: dict | None = None, bank_per_type: int = 0, size: int | None = None,
-                  segmenter=None, look: str = "plain") -> GroundingSet:
+                  segmenter=None, look: str = DEFAULT_LOOK) -> GroundingSet:
     """Generate n expressions of rooms(split) with the backbone maps of their frames (house.training_data).
     `bank`, when given, collects up to bank_per_type crops per type; `segmenter` (a SegmentationUNet),
     when given, gives each frame's class ids."""
@@ -653,7 +662,7 @@ def lingunet_data(cfg: LingUNetTrainConfig, backbone, encoder_size: int, segment
     return train, dev, bank
 
 
-def read_data_cache(path: Path, look: str = "plain") -> dict:
+def read_data_cache(path: Path, look: str = DEFAULT_LOOK) -> dict:
     """What an earlier run wrote to --data-cache, or UsageError naming the file when it holds something else
     (or frames of another look than `look`)."""
     try:

@@ -26,6 +26,7 @@ from ai2thor.controller import Controller
 from ai2thor.fifo_server import FifoServer
 
 from house import fifo
+from house.materials import DEFAULT_LOOK
 from house.config import ALFRED_CAMERA
 
 ACTION_SECONDS = 30.0  # default deadline for one answer (the house answers in well under a second)
@@ -299,7 +300,7 @@ def unity_missing():
     return ""
 
 
-def open_backend(backend, width, height, camera=ALFRED_CAMERA, look="plain", action_seconds=ACTION_SECONDS):
+def open_backend(backend, width, height, camera=ALFRED_CAMERA, look=DEFAULT_LOOK, action_seconds=ACTION_SECONDS):
     """(controller, hints) for an ALFRED evaluation: 'inprocess' -> (None, True), EpisodeEnv builds a
     sim.House; 'fifo' -> the built-in house behind the real Controller; 'unity' -> Unity AI2-THOR
     (ai2thor 5.0's own build, which needs a GPU and an X server). Both Controllers get ALFRED's camera;

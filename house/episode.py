@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from house import maps, scene, sim
+from house.materials import DEFAULT_LOOK
 from house.config import ALFRED_CAMERA
 from house.alfred import (MAX_FAILS, MAX_STEPS, TASK_TYPES, BadRecord, _vec, resolve_object_id, restore_actions,
                           restore_objects)
@@ -324,7 +325,7 @@ class EpisodeEnv:
     a Controller's look is set by its own Initialize)."""
 
     def __init__(self, episode, width=None, height=None, camera=ALFRED_CAMERA, controller=None, hints=True,
-                 look="plain"):
+                 look=DEFAULT_LOOK):
         self.episode, self.camera = episode, camera
         if controller is None:  # a new House starts reset to its room
             self.house = controller = sim.House(episode.floor_plan, width or camera.width, height or camera.height,
@@ -450,7 +451,7 @@ def failure_cause(action, message):
     return f"{action}: {' '.join(words)}"
 
 
-def replay_one(episode, width=None, height=None, controller=None, hints=True, look="plain"):
+def replay_one(episode, width=None, height=None, controller=None, hints=True, look=DEFAULT_LOOK):
     """Replay one episode's plan.low_actions through EpisodeEnv (on `controller` when given, see
     EpisodeEnv). Its record says where the episode was read ('source') and, as 'failure', the cause of
     the first failed action (or 'goal conditions not met (type)'; None on success). An episode the house
@@ -471,7 +472,7 @@ def replay_one(episode, width=None, height=None, controller=None, hints=True, lo
     return {**record, "source": episode.source, "failure": failure}
 
 
-def replay_expert(episodes, width=None, height=None, log=sys.stderr, backend="inprocess", look="plain"):
+def replay_expert(episodes, width=None, height=None, log=sys.stderr, backend="inprocess", look=DEFAULT_LOOK):
     """Replay each episode's plan.low_actions through EpisodeEnv (replay_one) on `backend` ('inprocess',
     'fifo': the built-in house behind the real Controller, 'unity': Unity AI2-THOR;
     house.controller.open_backend). Returns (records, failures, skipped): failures counts the cause of the
@@ -489,7 +490,7 @@ def replay_expert(episodes, width=None, height=None, log=sys.stderr, backend="in
             controller.stop()
 
 
-def _replay(episodes, width, height, log, controller, hints, look="plain"):
+def _replay(episodes, width, height, log, controller, hints, look=DEFAULT_LOOK):
     records, failures, skipped = [], collections.Counter(), []
     for n, episode in enumerate(episodes):
         try:

@@ -19,6 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from house import config, instructions, samples, scene, tasks
+from house.materials import DEFAULT_LOOK
 
 STUFF = ("Floor", "Wall", "Ceiling")
 
@@ -172,7 +173,7 @@ def phrase(rng, kind, rels, cfg: GroundingDataConfig):
 
 
 def examples(split: str, n: int, seed: int = 0, cfg: GroundingDataConfig = GroundingDataConfig(),
-             size: int | None = None, look: str = "plain", randomize: bool = False):
+             size: int | None = None, look: str = DEFAULT_LOOK, randomize: bool = False):
     """Yield n GroundingExamples from frames of rooms(split): per layout a random room with the
     generator's random placement of its pickupable objects, then random reachable poses, headings and
     ALFRED horizons. Each frame gives up to cfg.per_frame expressions, targets with same-type rivals

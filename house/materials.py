@@ -46,6 +46,8 @@ class LookConfig:
 
 
 LOOKS = ("plain", "varied")
+DEFAULT_LOOK = "varied"
+"""The house's look unless a caller says otherwise: the varied one, which a colour table cannot read."""
 
 
 def check_look(look):

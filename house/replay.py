@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from house import alfred, episode
+from house.materials import DEFAULT_LOOK
 from house.cli import UsageError
 from house.runs import check_resume, records_of
 
@@ -24,7 +25,7 @@ def _episode_key(record_or_episode) -> str:
 
 
 def eval_expert(path: Path, sample: int = 0, seed: int = 0, size: int = 300, episodes=None,
-                resume: dict | None = None, backend: str = "inprocess", look: str = "plain") -> dict:
+                resume: dict | None = None, backend: str = "inprocess", look: str = DEFAULT_LOOK) -> dict:
     """Replay the expert plans of the episodes at `path` (ALFRED layout or .jsonl[.gz]), or of
     already loaded `episodes`, skipping those `resume` (a previous run's JSON) has finished.
     Ctrl-C / SIGTERM end the replay early: the figures of the finished episodes come back with

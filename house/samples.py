@@ -20,7 +20,7 @@ import numpy as np
 from house import maps, scene, sim, tasks
 from house.cli import atomic_write
 from house.config import ALFRED_CAMERA, rooms
-from house.materials import LookConfig
+from house.materials import DEFAULT_LOOK, LookConfig
 
 
 # ---------------------------------------------------------------------------------------------
@@ -46,7 +46,7 @@ class PerceptionFrame(NamedTuple):
 
 
 def perception_frames(split: str, n: int, seed: int, frames_per_layout: int = 6, size: int | None = None,
-                      aim_p: float = 0.0, look: str = "plain", randomize: bool = False):
+                      aim_p: float = 0.0, look: str = DEFAULT_LOOK, randomize: bool = False):
     """Yield n PerceptionFrames from rooms(split): per layout a random room, the generator's
     random placement of the pickupable objects (tasks.placed_objects), then frames_per_layout
     random reachable positions, headings (0/90/180/270) and ALFRED horizons (-30..60 by 15).
@@ -162,7 +162,7 @@ def mapping_target(rng, kinds, size_groups):
 
 
 def map_samples(split, n, seed, size, size_groups, project, placements=False, horizons=(30.0,), progress=None,
-                keep_views=0, look="plain"):
+                keep_views=0, look=DEFAULT_LOOK):
     """n (projection, true map) pairs at random reachable poses of the rooms of `split` (a
     house.config split name), one 4-view panorama each, on an s x s window (`size`). Yields dicts with
     p (s, s, C), truth (s, s), target, group, room, pose. `project(views, target_type)` is the agent's
@@ -200,7 +200,7 @@ def map_samples(split, n, seed, size, size_groups, project, placements=False, ho
                 print(f"  {done}/{n} panoramas ({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
-def map_arrays(path, n, seed, size, size_groups, project, channels: int, look: str = "plain") -> dict:
+def map_arrays(path, n, seed, size, size_groups, project, channels: int, look: str = DEFAULT_LOOK) -> dict:
     """n map_samples of rooms('training') as arrays, the GCN's training data, cached in the .npz at `path`:
     p (n, s, s, C) float16, truth (n, s, s) int8, group (n,) int8 (0 big, 1 medium, 2 small), room (n,) int16.
     A cache whose projection has other than `channels` channels (an older projection) is rendered again."""

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from house import alfred, episode as ep, grounding_data
+from house.materials import DEFAULT_LOOK
 from house.cli import UsageError, read_json, same_file
 from house.maps import NAVIGABLE, TARGET
 from house.samples import (JitterConfig, PerceptionFrame, appearance_jitter, class_labels, perception_frames,
@@ -155,7 +156,7 @@ def segmentation_scores(segment, classes, split, n, seed, jitter: JitterConfig, 
             "instances": recall["plain"][1], "split": split, "seed": seed, **record}
 
 
-def eval_colour_lookup(split: str = "unseen", n: int = 240, seed: int = 0, look: str = "plain",
+def eval_colour_lookup(split: str = "unseen", n: int = 240, seed: int = 0, look: str = DEFAULT_LOOK,
                        n_train: int = 480) -> dict:
     """How far colour alone names the type: a table from quantised RGB (5 bits a channel) to the type seen
     most often with that colour in n_train frames of the training rooms, scored on n frames of

@@ -23,7 +23,7 @@ from house.arguments import (ActionError, check_horizon, cs, look_step, number, 
                              yaw_of)
 from house.cli import add_debug_flag, atomic_write, check_output_path, cli_errors, positive_int
 from house.config import ALFRED_CAMERA, room_number
-from house.materials import LookConfig, MaterialDraw
+from house.materials import DEFAULT_LOOK, LookConfig, MaterialDraw
 from house.openings import opened_box
 from house.renderer import FAR, NEAR, Camera, box_faces, camera_axes, camera_rays, face_rects, render, shade, visibility_depth
 from house.scene import (AGENT_Y, CLOSING_TYPES, GRID, HORIZON_RANGE, ROTATE_STEP, VISIBILITY_DISTANCE,
@@ -131,7 +131,7 @@ class House:
 
     def __init__(self, scene="FloorPlan1", width=300, height=300, fov=THOR_FOV, objects=None,
                  render_depth=True, render_instance=True, receptacle_objects=None, camera_height=THOR_CAMERA_HEIGHT,
-                 look="plain", look_config=LookConfig()):
+                 look=DEFAULT_LOOK, look_config=LookConfig()):
         self.look, self.look_config = materials.check_look(look), look_config
         self.camera = Camera(width, height, fov)
         # Which object types each receptacle type accepts ({receptacle type: types}); None (the default,
@@ -813,7 +813,7 @@ OBJECT_DEFAULTS = {
 }
 
 
-def alfred_house(scene, objects=None, size=None, camera=ALFRED_CAMERA, look="plain", **kwargs):
+def alfred_house(scene, objects=None, size=None, camera=ALFRED_CAMERA, look=DEFAULT_LOOK, **kwargs):
     """A House with ALFRED's camera (house/config.py: 300x300, 60 degrees, camera 0.75 m up): what the
     episode wrapper, the generator and every training and evaluation job render with, whatever the
     simulator's own (THOR 5.0) defaults are. `size` overrides the frame side (tests, smoke runs);

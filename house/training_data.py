@@ -34,6 +34,7 @@ import torch.nn.functional as F
 
 import planner
 from house import grounding_data
+from house.materials import DEFAULT_LOOK
 from house.alfred import gold_subgoals, read_trajectories, trajectory_room
 from house.config import room_number, rooms
 from house.samples import appearance_jitter, class_labels, perception_frames
@@ -111,9 +112,10 @@ class SegBuffer(NamedTuple):
 
 
 def empty_buffer(model, size: int, side: int) -> SegBuffer:
-    """A buffer of `size` frames of side x side pixels, with room for each map of model.encode."""
+    """A buffer of `size` frames of side x side pixels, with room for each map of model.encode (none when
+    the backbone is trained: its maps change every step)."""
     with torch.no_grad():
-        shapes = [f.shape[1:] for f in model.encode(torch.zeros(1, 3, side, side))]
+        shapes = [] if model.cfg.finetune_encoder else [f.shape[1:] for f in model.encode(torch.zeros(1, 3, side, side))]
     return SegBuffer([torch.zeros(size, *s, dtype=torch.half) for s in shapes],
                      torch.zeros(size, 3, side, side, dtype=torch.uint8),
                      torch.zeros(size, side, side, dtype=torch.half),
@@ -131,7 +133,7 @@ def render_into(buffer: SegBuffer, model, frames, classes, rng, new_frames: int,
         labels.append(torch.from_numpy(class_labels(f, classes)[::2, ::2]))
     x = torch.from_numpy(np.stack(rgbs)).permute(0, 3, 1, 2)                 # (n, 3, H, W) uint8
     with torch.no_grad():
-        feats = model.encode(x.float())
+        feats = model.encode(x.float()) if buffer.feats else []
     n, size = buffer.filled[0], len(buffer.rgb)
     slots = torch.arange(n, min(n + len(rgbs), size))
     slots = torch.cat([slots, torch.from_numpy(rng.integers(size, size=len(rgbs) - len(slots)))])
@@ -155,7 +157,7 @@ def sample_points(labels: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Ten
     return torch.stack([idx // w, idx % w], -1), flat.gather(1, idx)
 
 
-def seg_dev_scores(model, classes, n: int, seed: int, look: str = "plain") -> dict:
+def seg_dev_scores(model, classes, n: int, seed: int, look: str = DEFAULT_LOOK) -> dict:
     """Pixel accuracy and mIoU (classes present) of model.classify on n frames of rooms('dev') in the house's
     `look`, plain and jittered: the figures train.py seg stores in its checkpoint."""
     k = len(classes)
@@ -194,7 +196,7 @@ class GroundingSet(NamedTuple):
 
 
 def grounding_tensors(split: str, n: int, seed: int, encode, keep_frames: bool = False, bank: dict | None = None,
-                      bank_per_type: int = 0, size: int | None = None, look: str = "plain") -> GroundingSet:
+                      bank_per_type: int = 0, size: int | None = None, look: str = DEFAULT_LOOK) -> GroundingSet:
     """Generate n expressions of rooms(split), encode each frame once, pool the candidate masks to the
     stride-4 grid. `encode(x, depth)`, x (1, 3, H, W) uint8, depth (1, H, W) metres, gives the backbone maps at strides 2..32 and the
     class shares per stride-4 cell (float16) or None. `bank`, when given, collects up to bank_per_type

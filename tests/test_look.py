@@ -19,7 +19,7 @@ THOR_DIGESTS = {1: "977c055ad4339cef", 425: "9c7232301f756413"}  # THOR's own ca
 
 def plain_digest(room, size=96):
     """Four reachable cells x four headings x two horizons with ALFRED's camera."""
-    house = sim.alfred_house(f"FloorPlan{room}", size=size)
+    house = sim.alfred_house(f"FloorPlan{room}", size=size, look="plain")
     h = hashlib.sha256()
     for x, z in house.reachable[np.linspace(0, len(house.reachable) - 1, 4).astype(int)]:
         for rotation in (0.0, 90.0, 180.0, 270.0):
@@ -34,7 +34,7 @@ def plain_digest(room, size=96):
 
 
 def thor_digest(room, size=300):
-    house = sim.House(f"FloorPlan{room}", size, size)
+    house = sim.House(f"FloorPlan{room}", size, size, look="plain")
     h = hashlib.sha256()
     for name in ("Pass", "RotateRight", "LookDown", "RotateRight", "LookDown"):
         e = house.step(action=name)
@@ -53,9 +53,11 @@ def test_plain_frames_with_thor_camera_are_the_frames_of_before(room):
     assert thor_digest(room) == THOR_DIGESTS[room]
 
 
-def test_plain_is_the_default_and_unknown_looks_are_refused():
-    assert sim.House("FloorPlan1", 8, 8).look == "plain"
-    assert sim.alfred_house("FloorPlan1", size=8).look == "plain"
+def test_varied_is_the_default_and_unknown_looks_are_refused():
+    assert materials.DEFAULT_LOOK == "varied"
+    assert sim.House("FloorPlan1", 8, 8).look == "varied"
+    assert sim.alfred_house("FloorPlan1", size=8).look == "varied"
+    assert episode.EpisodeEnv.__init__.__defaults__[-1] == "varied"
     with pytest.raises(ValueError, match="look must be one of"):
         sim.House("FloorPlan1", 8, 8, look="shiny")
     e = sim.House("FloorPlan1", 8, 8).step(action="Initialize", look="shiny")
@@ -177,7 +179,7 @@ def test_looks_differ_and_seeds_differ():
     a = sim.alfred_house("FloorPlan10", size=48, look="varied").step(action="Pass")
     b = sim.alfred_house("FloorPlan10", size=48, look="varied",
                          look_config=materials.LookConfig(seed=1)).step(action="Pass")
-    c = sim.alfred_house("FloorPlan10", size=48).step(action="Pass")
+    c = sim.alfred_house("FloorPlan10", size=48, look="plain").step(action="Pass")
     assert not np.array_equal(a.frame, b.frame) and not np.array_equal(a.frame, c.frame)
     assert np.array_equal(a.depth_frame, b.depth_frame)
 
@@ -233,7 +235,7 @@ def test_thor_argument_checks_fail_the_event_and_change_nothing(room, action, co
 
 
 def test_randomize_needs_the_varied_look_and_the_controller_takes_the_look_key():
-    e = sim.House("FloorPlan1", 8, 8).step(action="RandomizeMaterials")
+    e = sim.House("FloorPlan1", 8, 8, look="plain").step(action="RandomizeMaterials")
     assert not e.metadata["lastActionSuccess"] and "plain look" in e.metadata["errorMessage"]
     from house.controller import house_controller
     c = house_controller(scene="FloorPlan1", width=48, height=48, renderDepthImage=True,
@@ -247,7 +249,7 @@ def test_randomize_needs_the_varied_look_and_the_controller_takes_the_look_key()
         assert c.step(action="RandomizeMaterials").metadata["lastActionSuccess"]
         assert np.array_equal(c.reset("FloorPlan1").frame, varied)   # reset: the room's own draw again
         plain = c.reset("FloorPlan1", look="plain").frame
-        assert np.array_equal(plain, sim.House("FloorPlan1", 48, 48).step(action="Pass").frame)
+        assert np.array_equal(plain, sim.House("FloorPlan1", 48, 48, look="plain").step(action="Pass").frame)
     finally:
         c.stop()
 

@@ -84,7 +84,7 @@ def slab_distance(origin, direction, lo, hi):
 
 
 def test_depth_equals_ray_distance_to_a_known_box():
-    house = sim.House("FloorPlan1", 64, 64)
+    house = sim.House("FloorPlan1", 64, 64, look="plain")     # boxes drawn as boxes
     eye = house.eye()
     # A box 1.2 m straight ahead at eye height, put into the room as an ordinary object.
     yaw = math.radians(house.rotation)
@@ -171,7 +171,7 @@ def test_same_actions_give_identical_frames():
 
 
 def test_closed_receptacle_hides_its_contents():
-    house = sim.House("FloorPlan1", 16, 16)
+    house = sim.House("FloorPlan1", 16, 16, look="plain")     # every object a box of faces
     fridge = next(o for o in house.objects if o["objectType"] == "Fridge")
     inside = [o for o in house.objects if fridge["objectId"] in (o.get("parentReceptacles") or [])]
     assert inside, "FloorPlan1's fridge holds objects in THOR's metadata"
