@@ -27,11 +27,11 @@ import torch.nn.functional as F
 
 import mapping
 import planner
-from models import (BERT_LINEARS, FINETUNE_MODES, LANG_RECIPE, DenseGCN, DenseGCNConfig, EfficientNetLite0,
-                    JointBertConfig, LingUNet, LingUNetConfig, SegmentationUNet, SegmentationUNetConfig,
-                    backbone_features, class_fractions, encode_grounding_text, evaluate_examples, joint_loss,
-                    lang_checkpoint, load_efficientnet_lite0, load_joint_bert, load_lingunet,
-                    load_segmentation_unet, pretrained_joint_bert, read_slot_split)
+from models import (BERT_LINEARS, FINETUNE_MODES, LANG_RECIPE, UNUSED_BACKBONE, DenseGCN, DenseGCNConfig,
+                    EfficientNetLite0, JointBertConfig, LingUNet, LingUNetConfig, SegmentationUNet,
+                    SegmentationUNetConfig, backbone_features, class_fractions, encode_grounding_text,
+                    evaluate_examples, joint_loss, lang_checkpoint, load_efficientnet_lite0, load_joint_bert,
+                    load_lingunet, load_segmentation_unet, pretrained_joint_bert, read_slot_split)
 from movilan import DEFAULT_IMAGE_BANK
 from tokenizer import WordPieceTokenizer, class_name_words, encode_words, normalize_word, pretrained_files
 
@@ -443,7 +443,7 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
     model_cfg = replace(model_cfg, classes=classes)
     model = SegmentationUNet(model_cfg)
     load_efficientnet_lite0(model.backbone)
-    params = [p for p in model.parameters() if p.requires_grad]
+    params = [p for name, p in model.named_parameters() if p.requires_grad and not name.startswith(UNUSED_BACKBONE)]
     backbone = {id(p) for p in model.backbone.parameters()}
     opt = torch.optim.AdamW([{"params": [p for p in params if id(p) not in backbone]},   # a fine-tuned backbone
                              {"params": [p for p in params if id(p) in backbone],        # moves more slowly

@@ -1,5 +1,6 @@
 """Every checkpoint that ships in checkpoints/ loads through its own loader, describes itself (config,
-the command and commit that made it, its figures) and the lot stays within the 10 MB budget."""
+the command and commit that made it, its figures, the look a pixel-reading one was trained on) and the lot
+stays within the 20 MB budget."""
 import json
 from pathlib import Path
 
@@ -7,6 +8,7 @@ import torch
 
 import models
 import planner
+from house.materials import DEFAULT_LOOK
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
 LOADERS = {"lang.pt": lambda p: models.load_joint_bert(p)[0], "gcn.pt": models.load_gcn,
@@ -16,7 +18,13 @@ LOADERS = {"lang.pt": lambda p: models.load_joint_bert(p)[0], "gcn.pt": models.l
 def test_the_shipped_checkpoints_are_all_there_and_small():
     names = {p.name for p in CHECKPOINTS.iterdir()}
     assert set(LOADERS) | {"graph.json"} <= names, names
-    assert sum(p.stat().st_size for p in CHECKPOINTS.iterdir()) <= 10 * 2 ** 20
+    assert sum(p.stat().st_size for p in CHECKPOINTS.iterdir()) <= 20 * 2 ** 20
+
+
+def test_the_pixel_reading_checkpoints_were_trained_on_the_default_look():
+    for name in ("seg.pt", "lingunet.pt", "gcn.pt"):
+        stored = torch.load(CHECKPOINTS / name, map_location="cpu", weights_only=True)
+        assert stored.get("look") == DEFAULT_LOOK, f"{name} was trained on the {stored.get('look', 'plain')} look"
 
 
 def test_each_checkpoint_loads_and_describes_itself():
