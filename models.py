@@ -907,16 +907,18 @@ class SegmentationUNetConfig:
     encoder_size: int = 160
     """The frame is resized to encoder_size x encoder_size for the backbone (ours, by measurement:
     the backbone at 300x300 alone costs more than the 40 ms budget on one core)."""
-    decoder_channels: tuple = (96, 64, 48)
+    decoder_channels: tuple = (256, 160, 96)
     """Channels after joining the encoder maps at strides 16, 8, 4 of the encoder input (the
-    stride-2 map joins in the head)."""
+    stride-2 map joins in the head). Ours, by measurement on the dev rooms' varied look: (96, 64, 48) and a
+    64-channel head learned it no better than a colour table allows (docs/RESULTS.md)."""
     image_channels: int = 16
     """Channels of the stride-2 stem on the full-resolution frame (it reads the normalised RGB
     and its log-chromaticity, see `stem_input`)."""
-    head_channels: int = 64
+    head_channels: int = 128
     """Hidden channels of the per-pixel classifier at half the frame's resolution."""
-    chroma_bins: int = 128
-    """Side of the learned chromaticity table (ours; 0: none): each pixel's (log r - log g,
+    chroma_bins: int = 0
+    """Side of the learned chromaticity table (ours; 0: none, the varied look's choice on dev; the plain
+    look's U-Net used 128): each pixel's (log r - log g,
     log g - log b) looks up `chroma_channels` features, bilinearly, in a chroma_bins^2 grid over
     [-chroma_range, chroma_range]^2. Shading and brightness leave chromaticity alone, so the
     table can tell paints a few percent apart (the house's wooden furniture) that the stem's
@@ -927,15 +929,18 @@ class SegmentationUNetConfig:
     """Half-width of the chromaticity table in log units (values beyond are clamped)."""
     finetune_encoder: bool = False
     """Train the backbone too (then the checkpoint stores it); False keeps ImageNet weights frozen."""
+    # The colour shortcuts below act after the network, at inference only; each was decided on the dev
+    # rooms' varied look (docs/RESULTS.md, `eval.py --perception --colour-off`).
     colour_upsample: bool = True
     """Bring the half-resolution classes to full resolution along the frame's colours
-    (`colour_guided_upsample`); False repeats each 2x2."""
-    colour_refine: bool = True
+    (`colour_guided_upsample`); False repeats each 2x2. Kept: 0.1 mIoU points and 0.8 of instance recall."""
+    colour_refine: bool = False
     """Coarse to fine asks the head again at pixels of their own colour (`coarse_to_fine`'s step); False
-    asks at class edges only."""
-    colour_split: bool = True
-    """The agent's instances come apart at colour edges too (mapping.split_instances with rgb)."""
-    depth_channels: tuple = ()
+    asks at class edges only. Dropped: no change on dev (the plain look's U-Net used it)."""
+    colour_split: bool = False
+    """The agent's instances come apart at colour edges too (mapping.split_instances with rgb). Dropped:
+    textures cut objects apart, instance recall 13.6% with it, 23.4% without (the plain look used it)."""
+    depth_channels: tuple = (16, 24, 32, 48, 64)
     """Channels of the depth branch at strides 2..32 of the encoder input (ours; (): RGB only). Its maps
     join the backbone's at each stride. Once a room's materials are drawn at random, a type's colour
     says little; its size and height in metres, which depth gives, stay (the varied look)."""
@@ -1276,8 +1281,9 @@ def load_segmentation_unet(path: Path, weights: Path | None = None) -> Segmentat
         raise FileNotFoundError(f"{path}: no segmentation checkpoint; make it with: python train.py seg "
                                 f"--out {path}")
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    cfg = SegmentationUNetConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                    for k, v in ckpt["config"].items()})
+    stored = {"depth_channels": (), "colour_refine": True, "colour_split": True,   # a checkpoint from before
+              **ckpt["config"]}                                                   # these settings existed
+    cfg = SegmentationUNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()})
     model = SegmentationUNet(cfg)
     if not cfg.finetune_encoder:
         load_efficientnet_lite0(model.backbone, weights)

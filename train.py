@@ -419,7 +419,7 @@ def gcn_main(args) -> int:
 @dataclass
 class SegTrainConfig:
     steps: int = 20000        # optimiser steps at most
-    minutes: float = 13.0     # ... or stop when this much time has passed (a 15-minute budget on a CPU)
+    minutes: float = 18.0     # ... or stop when this much time has passed (a 20-minute budget on a CPU)
     batch_size: int = 16      # frames per step, drawn from the replay buffer
     new_frames: int = 4       # frames rendered (and encoded) per step into the buffer
     buffer: int = 2500        # frames kept (encoder maps in fp16): each is trained on ~batch/new times

@@ -75,7 +75,8 @@ def test_missing_weights_package_names_pip(monkeypatch):
 # ---------------------------------------------------------------------------------------
 
 def tiny_unet(n_classes=5):
-    cfg = models.SegmentationUNetConfig(classes=tuple(f"c{i}" for i in range(n_classes)), encoder_size=64)
+    cfg = models.SegmentationUNetConfig(classes=tuple(f"c{i}" for i in range(n_classes)), encoder_size=64,
+                                        depth_channels=())      # RGB only
     return models.SegmentationUNet(cfg).eval()
 
 
