@@ -916,6 +916,33 @@ def graph_main(args) -> int:
     return 0
 
 
+# train.py all: the three modules that read pixels, in the order they depend on each other (LingUNet reads
+# the new segmentation's classes). lang and graph read the data packages and keep their own commands.
+
+def add_all_parser(sub) -> argparse.ArgumentParser:
+    a = sub.add_parser("all", help="seg, gcn and lingunet in turn, each with its defaults (lingunet reads the new seg)",
+                       description="Train the segmentation U-Net, the mapping GCN and LingUNet (reading the new "
+                                   "U-Net's classes) in turn, each with its defaults, into one folder.")
+    add_flags(a, [("out-dir", Path, ROOT / "checkpoints", "folder for seg.pt, gcn.pt and lingunet.pt"), LOOK,
+                  ("threads", positive_int, None, "torch CPU threads of each job (default: torch's choice)")])
+    a.set_defaults(run=all_main)
+    return a
+
+
+def all_main(args) -> int:
+    t0, seg = time.perf_counter(), args.out_dir / "seg.pt"
+    common = ["--look", args.look] + (["--threads", str(args.threads)] if args.threads else [])
+    for name, flags in (("seg", ["--out", str(seg)]), ("gcn", ["--out", str(args.out_dir / "gcn.pt")]),
+                        ("lingunet", ["--out", str(args.out_dir / "lingunet.pt"), "--segmentation", str(seg)])):
+        print(f"train.py all: {name} ({(time.perf_counter() - t0) / 60:.1f} min so far)", flush=True)
+        code = main([name, *flags, *common])
+        if code:
+            return code
+    print(f"train.py all: done in {(time.perf_counter() - t0) / 60:.1f} min; wrote seg.pt, gcn.pt, lingunet.pt "
+          f"in {args.out_dir}")
+    return 0
+
+
 class Parser(argparse.ArgumentParser):
     """argparse whose errors are one line (`train.py seg: error: argument --lr: invalid ... value: 'inf'`),
     exit 2: its usual usage block would push the flag that was wrong out of sight."""
@@ -927,6 +954,9 @@ class Parser(argparse.ArgumentParser):
 def check_outputs(args) -> None:
     """Before any work, every file and folder the run will write: a run that trains for minutes and
     then cannot save loses all of it."""
+    if args.command == "all":               # each job checks its own files as it starts
+        check_output_path(args.out_dir, "--out-dir", folder=True)
+        return
     check_output_path(args.out)
     check_not_an_input(args.out, args, [f"--{k.replace('_', '-')}" for k, v in vars(args).items() if k != "out" and isinstance(v, Path)])
     if args.command == "gcn":
@@ -943,7 +973,8 @@ def main(argv=None) -> int:
     p = Parser(prog="train.py", description="Train MoViLan's modules, one subcommand per module.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_debug_flag(p)
-    for add_parser in (add_lang_parser, add_gcn_parser, add_seg_parser, add_graph_parser, add_lingunet_parser):
+    for add_parser in (add_lang_parser, add_gcn_parser, add_seg_parser, add_graph_parser, add_lingunet_parser,
+                       add_all_parser):
         add_debug_flag(add_parser(sub))
     args = p.parse_args(argv)
     args.command_line = shlex.join(["python", "train.py", *argv])      # stored in the checkpoint

@@ -121,6 +121,7 @@ def test_gcn_needs_two_samples(tmp_path, capsys, no_training):
     (["lingunet", "--out", "{dir}/l.pt", "--image-bank", "{dir}/bank", "--data-cache", "{dir}"], "--data-cache"),
     (["graph", "--episodes", "{file}", "--out", "{file}"], "--out"),            # would overwrite its own input
     (["lingunet", "--out", "{dir}/l.pt", "--init", "{dir}/l.pt"], "--out"),
+    (["all", "--out-dir", "{file}"], "--out-dir"),
 ])
 def test_outputs_are_checked_before_any_work(argv, flag, tmp_path, capsys, monkeypatch, no_training):
     file, locked = tmp_path / "file", tmp_path / "locked"
@@ -133,6 +134,18 @@ def test_outputs_are_checked_before_any_work(argv, flag, tmp_path, capsys, monke
     line = one_line(argv, capsys)
     path = argv[argv.index(flag) + 1]
     assert f"{flag} {path}:" in line
+
+
+def test_all_trains_seg_then_gcn_then_lingunet_on_the_new_segmentation(tmp_path, monkeypatch, capsys):
+    calls = []
+    monkeypatch.setattr(train, "train_seg", lambda out, model_cfg, cfg, command="": calls.append(("seg", out, cfg.look)))
+    monkeypatch.setattr(train, "train_gcn", lambda cfg, model_cfg, out, cache, command="": calls.append(("gcn", out, cfg.look)))
+    monkeypatch.setattr(train, "train_lingunet", lambda out, model_cfg, cfg, bank, segmentation=None, **k:
+                        calls.append(("lingunet", out, cfg.look, segmentation)))
+    assert train.main(["all", "--out-dir", str(tmp_path), "--look", "plain", "--threads", "1"]) == 0
+    assert calls == [("seg", tmp_path / "seg.pt", "plain"), ("gcn", tmp_path / "gcn.pt", "plain"),
+                     ("lingunet", tmp_path / "lingunet.pt", "plain", tmp_path / "seg.pt")]
+    assert "train.py all: done" in capsys.readouterr().out
 
 
 # ---------------------------------------------------------------------------------------------
