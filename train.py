@@ -648,7 +648,7 @@ def lingunet_data(cfg: LingUNetTrainConfig, backbone, encoder_size: int, segment
         print(f"data: read from {data_cache}", flush=True)
         if segmenter is not None and train.classes is None:
             raise UsageError(f"--data-cache {data_cache}: holds no segmentation classes; "
-                             f"use another --data-cache (or --no-classes)")
+                             f"use another --data-cache (or leave out --classes)")
         return train, dev, bank
     print(f"generating {cfg.examples} expressions in rooms('training') and {cfg.dev_examples} in "
           f"rooms('dev')", flush=True)
@@ -783,7 +783,7 @@ def add_lingunet_parser(sub) -> argparse.ArgumentParser:
         ("image-bank", Path, DEFAULT_IMAGE_BANK, "where to write the default image bank"),
         ("weight-decay", natural_float, ld.weight_decay, "AdamW weight decay"),
         ("segmentation", Path, ROOT / "checkpoints" / "seg.pt",
-         "segmentation U-Net whose class per pixel LingUNet reads beside the backbone maps"),
+         "with --classes: the segmentation U-Net whose class per pixel LingUNet reads beside the backbone maps"),
         ("class-dim", positive_int, LingUNetConfig.class_dim, "width of the class embedding"),
         ("size", positive_int, None, "frame side (default: ALFRED's 300; for smoke tests)"),
         ("data-cache", Path, None, "keep the generated expressions and backbone maps in this file and reuse "
@@ -791,8 +791,9 @@ def add_lingunet_parser(sub) -> argparse.ArgumentParser:
         ("init", Path, None, "start from this LingUNet checkpoint (trained on the same --data-cache)"),
         ("seed", seed_int, ld.seed, "seed"), LOOK, THREADS])
     lu.add_argument("--no-coords", action="store_true", help="do not give the decoder the pixels' (x, y)")
-    lu.add_argument("--no-classes", action="store_true",
-                    help="read the backbone maps alone (LingUNet as the paper draws it)")
+    lu.add_argument("--classes", action="store_true",
+                    help="also read the --segmentation U-Net's class per pixel (ours; the plain look's choice; on "
+                         "the varied look's dev rooms 70.0%% right with it, 70.7%% without, as the paper draws it)")
     lu.add_argument("--no-directions", action="store_true",
                     help="no directional maxima of the G maps for the decoder (LingUNet as the paper draws it)")
     lu.set_defaults(run=lingunet_main)
@@ -807,7 +808,7 @@ def lingunet_main(args) -> int:
                                        lr=args.lr, choice_weight=args.choice_weight, weight_decay=args.weight_decay,
                                        eval_every=args.eval_every, seed=args.seed, look=args.look),
                    args.image_bank, command=args.command_line, size=args.size, data_cache=args.data_cache,
-                   init=args.init, segmentation=None if args.no_classes else args.segmentation)
+                   init=args.init, segmentation=args.segmentation if args.classes else None)
     return 0
 
 
@@ -916,13 +917,13 @@ def graph_main(args) -> int:
     return 0
 
 
-# train.py all: the three modules that read pixels, in the order they depend on each other (LingUNet reads
-# the new segmentation's classes). lang and graph read the data packages and keep their own commands.
+# train.py all: the three modules that read pixels, each with its defaults. lang and graph read the data
+# packages and keep their own commands.
 
 def add_all_parser(sub) -> argparse.ArgumentParser:
-    a = sub.add_parser("all", help="seg, gcn and lingunet in turn, each with its defaults (lingunet reads the new seg)",
-                       description="Train the segmentation U-Net, the mapping GCN and LingUNet (reading the new "
-                                   "U-Net's classes) in turn, each with its defaults, into one folder.")
+    a = sub.add_parser("all", help="seg, gcn and lingunet in turn, each with its defaults",
+                       description="Train the segmentation U-Net, the mapping GCN and LingUNet in turn, each "
+                                   "with its defaults, into one folder.")
     add_flags(a, [("out-dir", Path, ROOT / "checkpoints", "folder for seg.pt, gcn.pt and lingunet.pt"), LOOK,
                   ("threads", positive_int, None, "torch CPU threads of each job (default: torch's choice)")])
     a.set_defaults(run=all_main)
@@ -930,10 +931,10 @@ def add_all_parser(sub) -> argparse.ArgumentParser:
 
 
 def all_main(args) -> int:
-    t0, seg = time.perf_counter(), args.out_dir / "seg.pt"
+    t0 = time.perf_counter()
     common = ["--look", args.look] + (["--threads", str(args.threads)] if args.threads else [])
-    for name, flags in (("seg", ["--out", str(seg)]), ("gcn", ["--out", str(args.out_dir / "gcn.pt")]),
-                        ("lingunet", ["--out", str(args.out_dir / "lingunet.pt"), "--segmentation", str(seg)])):
+    for name in ("seg", "gcn", "lingunet"):
+        flags = ["--out", str(args.out_dir / f"{name}.pt")]
         print(f"train.py all: {name} ({(time.perf_counter() - t0) / 60:.1f} min so far)", flush=True)
         code = main([name, *flags, *common])
         if code:

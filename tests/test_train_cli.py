@@ -136,7 +136,7 @@ def test_outputs_are_checked_before_any_work(argv, flag, tmp_path, capsys, monke
     assert f"{flag} {path}:" in line
 
 
-def test_all_trains_seg_then_gcn_then_lingunet_on_the_new_segmentation(tmp_path, monkeypatch, capsys):
+def test_all_trains_seg_then_gcn_then_lingunet(tmp_path, monkeypatch, capsys):
     calls = []
     monkeypatch.setattr(train, "train_seg", lambda out, model_cfg, cfg, command="": calls.append(("seg", out, cfg.look)))
     monkeypatch.setattr(train, "train_gcn", lambda cfg, model_cfg, out, cache, command="": calls.append(("gcn", out, cfg.look)))
@@ -144,7 +144,7 @@ def test_all_trains_seg_then_gcn_then_lingunet_on_the_new_segmentation(tmp_path,
                         calls.append(("lingunet", out, cfg.look, segmentation)))
     assert train.main(["all", "--out-dir", str(tmp_path), "--look", "plain", "--threads", "1"]) == 0
     assert calls == [("seg", tmp_path / "seg.pt", "plain"), ("gcn", tmp_path / "gcn.pt", "plain"),
-                     ("lingunet", tmp_path / "lingunet.pt", "plain", tmp_path / "seg.pt")]
+                     ("lingunet", tmp_path / "lingunet.pt", "plain", None)]
     assert "train.py all: done" in capsys.readouterr().out
 
 
@@ -252,7 +252,7 @@ def test_a_wrong_kind_of_checkpoint_is_named(flag, command, says, tmp_path, caps
         episodes.write_text(json.dumps(trajectory(0)) + "\n")
         argv += ["--episodes", episodes]
     else:
-        argv += ["--image-bank", tmp_path / "bank"] + ([] if flag == "--segmentation" else ["--no-classes"])
+        argv += ["--image-bank", tmp_path / "bank"] + (["--classes"] if flag == "--segmentation" else [])
     line = one_line(argv, capsys)
     assert str(wrong) in line and says in line
 
