@@ -306,8 +306,8 @@ def open_backend(backend, width, height, camera=ALFRED_CAMERA, look=DEFAULT_LOOK
     (ai2thor 5.0's own build, which needs a GPU and an X server). Both Controllers get ALFRED's camera;
     the house also takes ALFRED's camera height (`cameraY`, which THOR 5.0's Initialize lacks).
     `hints`: whether SetObjectPoses may carry the house's receptacle and id hints. `look` ("plain" or
-    "varied") goes to the built-in house as an Initialize key; Unity THOR has its own look (its
-    RandomizeMaterials and RandomizeLighting vary it), so only "plain" is passed on to it.
+    "varied") goes to the built-in house as an Initialize key; Unity THOR draws its own (its
+    RandomizeMaterials and RandomizeLighting vary it) and is not told.
     `action_seconds`: the deadline of each answer, after which the simulator is killed (SimTimeout)."""
     if backend == "inprocess":
         return None, True
@@ -317,9 +317,6 @@ def open_backend(backend, width, height, camera=ALFRED_CAMERA, look=DEFAULT_LOOK
     if backend == "fifo":
         return house_controller(cameraY=camera.camera_height, look=look, **settings), True
     if backend == "unity":
-        if look != "plain":
-            raise SystemExit("--look varied is the built-in house's look; Unity AI2-THOR varies its own "
-                             "(RandomizeMaterials, RandomizeLighting)")
         missing = unity_missing()
         if missing:
             raise SystemExit(f"--backend unity: {missing}. On a machine with a GPU and an X server: pip install "

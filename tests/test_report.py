@@ -27,11 +27,11 @@ ROOT = Path(__file__).resolve().parents[1]
 ABOUT = {"sample": 0, "rules_off": [], "rules_on": [], "paper_description": "paper"}
 
 
-def run_report(folder, episodes, max_steps=4, shard=None):
+def run_report(folder, episodes, max_steps=4, shard=None, row="MoViLan"):
     """The agent's job on `episodes` (one row, in this process) with a report written to `folder`."""
     _, data, about = E.generated_benchmark(7, "dev", None)
     spec = {"parse": "language", "max_steps": max_steps}
-    metrics = E.eval_agent(episodes, ["MoViLan"], spec, {**about, **ABOUT, "data": data}, workers=1,
+    metrics = E.eval_agent(episodes, [row], spec, {**about, **ABOUT, "data": data}, workers=1,
                            first_annotation=True, shard=shard, report=report.begin_report(folder))
     metrics["report"] = report.write_report(folder, metrics)
     return metrics
@@ -300,7 +300,8 @@ class Dom(HTMLParser):
                                              "installs (apt-get install chromium)")
 def test_a_real_browser_filters_by_the_fragment_loads_the_videos_and_stays_in_the_folder(tmp_path, dev_episodes):
     folder = tmp_path / "report"
-    metrics = run_report(folder, dev_episodes[:3], max_steps=None)   # on dev: a failure and successes
+    # on dev with ground-truth segmentation (the learned one solves none of these three): successes and a failure
+    metrics = run_report(folder, dev_episodes[:3], max_steps=None, row="MoViLan + GTSeg")
     assert {r["success"] for r in metrics["records"]} == {True, False}
     index = (folder / "index.html").resolve().as_uri()
     out, requests = browse(index + "#success=0", tmp_path, "index", "--dump-dom")
