@@ -938,7 +938,7 @@ def agent_main(p, args, resume=None) -> dict:
     if args.episodes is not None:
         episodes, data, about = alfred_benchmark(args.episodes, args.rooms, args.seed)
     else:
-        episodes, data, about = generated_benchmark(args.n or 56, args.split or "test", args.seed)
+        episodes, data, about = generated_benchmark(args.n or 56, args.split or "test", args.seed, args.look)
     spec = {"parse": args.parse, "lang_ckpt": args.lang_ckpt, "graph": False if args.no_graph else args.graph,
             "max_steps": args.max_steps, "checkpoints": args.checkpoints, "rules_off": rule_groups(p, args.rules_off),
             "rules_on": rule_groups(p, args.rules_on), "image_bank": args.image_bank, "look": args.look}

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 from house import alfred, config, scene as sc, sim, tasks
 from house.cli import UsageError
+from house.materials import DEFAULT_LOOK
 
 
 def alfred_benchmark(path: Path, rooms: str | None, seed: int | None):
@@ -28,14 +29,14 @@ def alfred_benchmark(path: Path, rooms: str | None, seed: int | None):
     return episodes, data, about
 
 
-def generated_benchmark(n: int, split: str, seed: int | None):
+def generated_benchmark(n: int, split: str, seed: int | None, look: str = DEFAULT_LOOK):
     """(episodes, data, about) of the generated benchmark: n episodes (a multiple of 7, one per task type
-    each round) in the split's rooms, at the split's seed unless another is given."""
+    each round) in the split's rooms, at the split's seed unless another is given, generated in `look`."""
     seed = config.AGENT_SPLITS[split][1] if seed is None else seed
     if n % 7:
         raise UsageError(f"--n {n}: a multiple of 7 (one episode per task type), e.g. 7 or 14")
-    episodes = default_episodes(n // 7, split, seed)
-    data = f"generated benchmark (split {split}, seed {seed}, first annotation of each trajectory)"
+    episodes = default_episodes(n // 7, split, seed, look)
+    data = f"generated benchmark (split {split}, seed {seed}, {look} look, first annotation of each trajectory)"
     about = {"split": split, "seed": seed,
              "data_description": f"generated instructions, built-in house, split {split}, seed {seed}"}
     return episodes, data, about
@@ -77,12 +78,12 @@ def expert_behaviours(episode, types, sentences=()):
     return out
 
 
-def default_episodes(n_per_type=8, split="test", seed=None):
+def default_episodes(n_per_type=8, split="test", seed=None, look=DEFAULT_LOOK):
     """A generated benchmark of the agent (house/config.py AGENT_SPLITS): n_per_type episodes per task
-    type in the split's rooms, at the split's seed unless another is given."""
+    type in the split's rooms, at the split's seed unless another is given, generated in `look`."""
     rooms, split_seed = config.AGENT_SPLITS[split]
     seed = split_seed if seed is None else seed
-    records = tasks.generate(7 * n_per_type, rooms, seed)
+    records = tasks.generate(7 * n_per_type, rooms, seed, tasks.GeneratorConfig(look=look))
     return [alfred.episode_from_record(r, f"generated:{rooms}:{seed}:{i}") for i, r in enumerate(records)]
 
 

@@ -34,6 +34,7 @@ from house import alfred, config, episode, instructions, scene, sim
 from house.cli import (UsageError, add_debug_flag, atomic_write, check_output_path, cli_errors, interrupt_exit_code,
                        natural_int, positive_int)
 from house.expert import Expert, run_expert
+from house.materials import DEFAULT_LOOK, LOOKS
 
 
 @dataclass
@@ -48,6 +49,8 @@ class GeneratorConfig:
     start_horizon: int = 30        # ALFRED's initial camera horizon
     annotations: int = 3           # turk_annotations.anns per episode (ALFRED has 3)
     max_tries: int = 40            # task samples per episode before giving up on a seed
+    look: str = DEFAULT_LOOK       # the house's look: shapes change what the expert sees, so its plans
+                                   # and the sampled instructions differ between looks at one seed
 
 
 # ---------------------------------------------------------------------------------------------
@@ -279,7 +282,7 @@ def generate_episode(rng, number, task_type, cfg, index=0, seed=0):
     if task is None:
         return None
     start = _state_key(objects)
-    house = sim.alfred_house(f"FloorPlan{number}", objects=objects, size=cfg.size)
+    house = sim.alfred_house(f"FloorPlan{number}", objects=objects, size=cfg.size, look=cfg.look)
     cells = sorted(house.reachable_cells)
     cell = cells[rng.randrange(len(cells))]
     init = {"action": "TeleportFull", "horizon": cfg.start_horizon, "rotateOnTeleport": True,
@@ -423,6 +426,8 @@ def main(argv=None):
                      help="unseen: ALFRED's 12 unseen rooms; train: the other 108; dev: 8 of those held out of training; "
                           "training: train minus dev (what training data comes from)")
     gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--look", choices=LOOKS, default=DEFAULT_LOOK,
+                     help="the house's look the expert's plans are checked in (default: %(default)s)")
     gen.add_argument("--out", required=True, help="output .jsonl.gz (after Ctrl-C / SIGTERM: the finished "
                      "episodes go to OUT with .partial before .jsonl.gz)")
     gen.add_argument("--resume", help="a .partial.jsonl.gz of an interrupted run: its episodes are kept, "
@@ -441,7 +446,8 @@ def main(argv=None):
         check_output_path(args.out)
         done = resumed_records(args.resume, args.split, args.seed) if args.resume else {}
         try:
-            records = generate(args.n, args.split, args.seed, log=sys.stderr, into=done)
+            records = generate(args.n, args.split, args.seed, GeneratorConfig(look=args.look), log=sys.stderr,
+                               into=done)
         except KeyboardInterrupt as err:
             if not done:
                 print("interrupted before the first episode was finished: nothing written", file=sys.stderr)

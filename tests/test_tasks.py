@@ -201,3 +201,17 @@ def test_export_layout(generated, tmp_path):
 def test_stats_lines(generated):
     lines = instructions.compare(list(generated.values()), list(generated.values()), top=20)
     assert any("top-20" in line and "100.0%" in line for line in lines)
+
+
+def test_the_generator_checks_its_plans_in_the_look_it_is_given(monkeypatch):
+    """Shapes change what the expert sees, so a split's episodes are generated in the run's look."""
+    from house import benchmark, sim
+    from house.materials import DEFAULT_LOOK
+    looks, real = [], sim.alfred_house
+    monkeypatch.setattr(sim, "alfred_house", lambda *a, **k: looks.append(k.get("look")) or real(*a, **k))
+    assert tasks.GeneratorConfig().look == DEFAULT_LOOK == "varied"
+    tasks.generate(1, "dev", 0, tasks.GeneratorConfig(size=32, look="plain"))
+    assert looks and set(looks) == {"plain"}
+    looks.clear()
+    benchmark.default_episodes(1, "dev", 0, look="varied")
+    assert looks and set(looks) == {"varied"}
