@@ -1202,10 +1202,11 @@ class SegmentationUNet(nn.Module):
             pixels = colour[:, dy::2, dx::2]                                    # (3, h2, w2)
             h2, w2 = pixels.shape[1:]
             first = labels[:h2, :w2]                                            # the upper left sample
-            unlike, edge = np.ones((h2, w2), dtype=bool), np.zeros((h2, w2), dtype=bool)
+            unlike, edge = np.full((h2, w2), step is not None), np.zeros((h2, w2), dtype=bool)
             for oy, ox in [(oy, ox) for oy in range(dy + 1) for ox in range(dx + 1)]:
-                d = np.abs(pixels - colours[:, oy:oy + h2, ox:ox + w2])
-                unlike &= step is not None and d[0] + d[1] + d[2] > step        # a colour unlike them all
+                if step is not None:
+                    d = np.abs(pixels - colours[:, oy:oy + h2, ox:ox + w2])
+                    unlike &= d[0] + d[1] + d[2] > step                         # a colour unlike them all
                 edge |= labels[oy:oy + h2, ox:ox + w2] != first
             ids[dy::2, dx::2], ask[dy::2, dx::2] = first, unlike | edge
         ask = np.flatnonzero(ask)

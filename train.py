@@ -35,9 +35,9 @@ from models import (BERT_LINEARS, FINETUNE_MODES, LANG_RECIPE, UNUSED_BACKBONE, 
 from movilan import DEFAULT_IMAGE_BANK
 from tokenizer import WordPieceTokenizer, class_name_words, encode_words, normalize_word, pretrained_files
 
-from house.cli import (UsageError, add_debug_flag, atomic_write, git_commit, check_not_an_input, check_output_path, cli_errors,
-                       finite_float, natural_float, natural_int, one_line, open_checkpoint, positive_float, positive_int,
-                       probability, seed_int, value_type)
+from house.cli import (UsageError, add_debug_flag, atomic_write, check_not_an_input, check_output_path, cli_errors,
+                       finite_float, git_commit, natural_float, natural_int, one_line, open_checkpoint, positive_float,
+                       positive_int, probability, seed_int, value_type)
 from house.materials import DEFAULT_LOOK, LOOKS
 from house.config import DATA_ROOT, data_root
 from house.samples import map_arrays, perception_frames, segmentation_classes
@@ -464,7 +464,8 @@ def train_seg(out: Path, model_cfg, cfg: SegTrainConfig, command: str = "") -> d
         idx = torch.from_numpy(rng.integers(buffer.filled[0], size=cfg.batch_size))
         feats = [level[idx].float() for level in buffer.feats] or None   # none kept: the backbone is trained
         points, targets = sample_points(buffer.labels[idx], cfg.points)
-        logits = model.point_logits(buffer.rgb[idx], points, feats, depth=buffer.depth[idx].float())
+        depth = buffer.depth[idx].float() if len(buffer.depth) else None
+        logits = model.point_logits(buffer.rgb[idx], points, feats, depth=depth)
         loss = torch.nn.functional.cross_entropy(logits, targets)
         opt.zero_grad(set_to_none=True)
         loss.backward()

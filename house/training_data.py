@@ -106,7 +106,7 @@ class SegBuffer(NamedTuple):
     """The replay buffer, preallocated: slot i holds one frame."""
     feats: list               # the frozen encoder's maps [(N, C_i, h_i, w_i)], fp16
     rgb: torch.Tensor         # (N, 3, H, W) uint8, as the model saw it (jittered or not)
-    depth: torch.Tensor       # (N, H, W) metres, fp16 (a U-Net with a depth branch reads it)
+    depth: torch.Tensor       # (N, H, W) metres, fp16, for a U-Net with a depth branch (else empty)
     labels: torch.Tensor      # (N, ceil(H/2), ceil(W/2)) int64 class ids
     filled: list              # [number of slots filled]
 
@@ -118,7 +118,7 @@ def empty_buffer(model, size: int, side: int) -> SegBuffer:
         shapes = [] if model.cfg.finetune_encoder else [f.shape[1:] for f in model.encode(torch.zeros(1, 3, side, side))]
     return SegBuffer([torch.zeros(size, *s, dtype=torch.half) for s in shapes],
                      torch.zeros(size, 3, side, side, dtype=torch.uint8),
-                     torch.zeros(size, side, side, dtype=torch.half),
+                     torch.zeros(size if model.depth_branch is not None else 0, side, side, dtype=torch.half),
                      torch.zeros(size, -(-side // 2), -(-side // 2), dtype=torch.int64), [0])
 
 
@@ -141,7 +141,8 @@ def render_into(buffer: SegBuffer, model, frames, classes, rng, new_frames: int,
     for level, f in zip(buffer.feats, feats):
         level[slots] = f.half()
     buffer.rgb[slots] = x
-    buffer.depth[slots] = torch.stack(depths).half()
+    if len(buffer.depth):
+        buffer.depth[slots] = torch.stack(depths).half()
     buffer.labels[slots] = torch.stack(labels)
 
 
