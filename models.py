@@ -1064,7 +1064,8 @@ class SegmentationUNet(nn.Module):
         return out
 
     def decode(self, feats: list[torch.Tensor]) -> torch.Tensor:
-        """The U-Net decoder: deepest map up x2 at a time, joined with each skip -> (B, 48, S/4, S/4)."""
+        """The U-Net decoder: deepest map up x2 at a time, joined with each skip ->
+        (B, decoder_channels[-1], S/4, S/4)."""
         h = feats[4]                                                           # (B, 320, S/32, S/32)
         for up, skip in zip(self.up, feats[3:0:-1]):
             h = up(h, skip)                                                    # ... (B, 48, S/4, S/4)
